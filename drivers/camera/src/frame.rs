@@ -81,6 +81,9 @@ pub struct Frame {
     pub depth: DepthImage,
     /// Intrinsics of the colour camera, which are also those of the registered depth.
     pub intrinsics: Intrinsics,
+    /// Where the frame came from, for logs and for tools that read files beside a recording
+    /// (a scene folder, `bag-file#message`); `None` for live devices and the simulator.
+    pub source: Option<std::path::PathBuf>,
 }
 
 impl Frame {
