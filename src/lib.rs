@@ -8,7 +8,9 @@
 //!
 //! Drivers live in their own crates: `pickcell-camera`, `pickcell-ur`, `pickcell-gripper`.
 
+pub mod calibration;
 pub mod geometry;
+pub mod grasp;
 pub mod perception;
 
 /// UR kinematics, re-exported from the UR driver crate so the simulator and the daemon share
