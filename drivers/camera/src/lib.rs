@@ -6,6 +6,7 @@
 //! whose depth is not aligned to colour (a RealSense `.bag`) align it before returning the frame.
 
 mod frame;
+pub mod recorded;
 pub mod shared_data;
 
 pub use frame::{ColorImage, DepthImage, Frame, Intrinsics};
