@@ -279,7 +279,8 @@ fn mismatched_depth_buffer_is_an_error() {
         data: vec![1000; 320 * 240],
         scale_m: SCALE_M,
     };
-    let err = align_depth_to_color(&depth, &intr, &d435_color(), &Isometry3::identity()).unwrap_err();
+    let err =
+        align_depth_to_color(&depth, &intr, &d435_color(), &Isometry3::identity()).expect_err("must fail");
     assert!(err.contains("320x240"), "{err}");
     let mut nan = intr;
     nan.fx = f64::NAN;
@@ -289,7 +290,8 @@ fn mismatched_depth_buffer_is_an_error() {
         data: vec![1000; 640 * 480],
         scale_m: SCALE_M,
     };
-    let err = align_depth_to_color(&ok_size, &nan, &d435_color(), &Isometry3::identity()).unwrap_err();
+    let err =
+        align_depth_to_color(&ok_size, &nan, &d435_color(), &Isometry3::identity()).expect_err("must fail");
     assert!(err.contains("fx"), "{err}");
 }
 

@@ -233,12 +233,10 @@ fn bag_camera_loops_with_increasing_device_time() {
             assert!(f.device_time > prev, "device time goes on across the loop");
         }
         last = Some(f.device_time);
-        assert_eq!(
-            f.source
-                .expect("source")
-                .to_string_lossy()
-                .ends_with(&format!("#{}", seq % 2)),
-            true
+        let source = f.source.expect("source");
+        assert!(
+            source.to_string_lossy().ends_with(&format!("#{}", seq % 2)),
+            "{source:?}"
         );
     }
     let wakes = clock.wakes();
