@@ -7,6 +7,7 @@
 
 mod frame;
 pub mod shared_data;
+pub mod sim;
 
 pub use frame::{ColorImage, DepthImage, Frame, Intrinsics};
 
