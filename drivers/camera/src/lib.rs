@@ -8,6 +8,7 @@
 mod frame;
 pub mod recorded;
 pub mod shared_data;
+pub mod sim;
 
 pub use frame::{ColorImage, DepthImage, Frame, Intrinsics};
 
