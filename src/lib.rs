@@ -4,11 +4,13 @@
 //! - [`geometry`]: pure maths on organized clouds (deprojection, mask selection, DBSCAN,
 //!   oriented boxes, voxel filter, plane segmentation). No I/O.
 //! - [`perception`]: the [`Detector`](perception::Detector) trait and its implementations.
+//! - [`overlay`]: overlay pictures of detections, boxes and grasps over a colour image.
 //! - [`kinematics`]: UR forward and inverse kinematics (from the UR driver crate).
 //!
 //! Drivers live in their own crates: `pickcell-camera`, `pickcell-ur`, `pickcell-gripper`.
 
 pub mod geometry;
+pub mod overlay;
 pub mod perception;
 
 /// UR kinematics, re-exported from the UR driver crate so the simulator and the daemon share
