@@ -260,7 +260,7 @@ mod tests {
             data: data.clone(),
             scale_m: 0.001,
         };
-        let cloud = OrganizedCloud::from_depth(&depth, &k).unwrap();
+        let cloud = OrganizedCloud::from_depth(&depth, &k).expect("valid test input");
         for v in 0..5u32 {
             for u in 0..7u32 {
                 let i = (u + v * 7) as usize;
@@ -323,10 +323,10 @@ mod tests {
             data,
             scale_m: 0.001,
         };
-        let cloud = OrganizedCloud::from_depth(&depth, &k).unwrap();
+        let cloud = OrganizedCloud::from_depth(&depth, &k).expect("valid test input");
         let full: Vec<bool> = (0..24).map(|i| [2, 3, 8, 9, 10, 15].contains(&i)).collect();
-        let mask = Mask::from_full(6, 4, &full).unwrap();
-        let sel = cloud.select_mask(&mask).unwrap();
+        let mask = Mask::from_full(6, 4, &full).expect("valid test input");
+        let sel = cloud.select_mask(&mask).expect("valid test input");
         assert_eq!(sel.indices, vec![2, 3, 8, 10, 15]);
         assert_eq!(sel.mask_pixels, 6);
         assert_eq!(sel.points(&cloud)[1], cloud.points()[3]);

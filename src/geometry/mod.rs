@@ -15,10 +15,12 @@
 //!   over every instance mask.
 
 pub mod cloud;
+pub mod dbscan;
 pub mod plane;
 pub mod voxel;
 
 pub use cloud::{OrganizedCloud, Selection};
+pub use dbscan::{Dbscan, DbscanParams, Eps, dbscan_brute_force, dbscan_organized};
 pub use plane::{Plane, PlaneFit, RansacParams, segment_plane};
 pub use voxel::voxel_down_sample;
 

@@ -253,7 +253,7 @@ mod tests {
         let mut rng = SplitMix64::new(seed, 99);
         let mut unit = move || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         let normal = Vector3::new(0.2, -0.9, -0.4).normalize();
-        let truth = Plane::from_point_normal(&Point3::new(0.0, 0.3, 0.8), &normal).unwrap();
+        let truth = Plane::from_point_normal(&Point3::new(0.0, 0.3, 0.8), &normal).expect("valid test input");
         let (e1, e2) = {
             let e1 = normal.cross(&Vector3::x()).normalize();
             (e1, normal.cross(&e1))
@@ -281,21 +281,31 @@ mod tests {
             distance_threshold_m: 0.005,
             ..RansacParams::default()
         };
-        let fit = segment_plane(&pts, &params).unwrap().unwrap();
+        let fit = segment_plane(&pts, &params)
+            .expect("valid input")
+            .expect("a plane");
         assert!(fit.plane.normal.dot(&truth.normal) > 0.9999, "{:?}", fit.plane);
         assert!((fit.plane.offset - truth.offset).abs() < 1e-3);
         assert_eq!(fit.inliers, truth_in);
         assert!(fit.iterations_run < params.iterations, "early stop expected");
         // Same seed, same answer.
-        assert_eq!(segment_plane(&pts, &params).unwrap().unwrap(), fit);
+        assert_eq!(
+            segment_plane(&pts, &params)
+                .expect("valid input")
+                .expect("a plane"),
+            fit
+        );
     }
 
     #[test]
     fn ransac_degenerate_input_gives_none_or_error() {
         let params = RansacParams::default();
-        assert_eq!(segment_plane(&[Point3::origin(); 2], &params).unwrap(), None);
+        assert_eq!(
+            segment_plane(&[Point3::origin(); 2], &params).expect("valid test input"),
+            None
+        );
         let line: Vec<_> = (0..50).map(|i| Point3::new(i as f32, 0.0, 0.0)).collect();
-        assert_eq!(segment_plane(&line, &params).unwrap(), None);
+        assert_eq!(segment_plane(&line, &params).expect("valid test input"), None);
         let bad = RansacParams {
             distance_threshold_m: 0.0,
             ..params

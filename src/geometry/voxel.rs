@@ -91,7 +91,7 @@ mod tests {
             .chain([Point3::new(f32::NAN, 0.0, 1.0)])
             .collect();
         let leaf = 0.01f32;
-        let out = voxel_down_sample(&pts, leaf).unwrap();
+        let out = voxel_down_sample(&pts, leaf).expect("valid test input");
         let mut groups: BTreeMap<(i64, i64, i64), Vec<Point3<f32>>> = BTreeMap::new();
         for p in pts.iter().filter(|p| p.x.is_finite()) {
             let k = |c: f32| (f64::from(c) / f64::from(leaf)).floor() as i64;
@@ -106,6 +106,6 @@ mod tests {
             assert!((c - q.coords).norm() < 1e-6);
         }
         assert!(voxel_down_sample(&pts, 0.0).is_err());
-        assert!(voxel_down_sample(&[], 0.01).unwrap().is_empty());
+        assert!(voxel_down_sample(&[], 0.01).expect("valid test input").is_empty());
     }
 }

@@ -1,0 +1,729 @@
+//! DBSCAN (seed 1's interfering-point removal) on organized clouds, and a brute-force reference.
+//!
+//! # Definitions (both implementations follow them exactly)
+//! - Points `p`, `q` are **neighbours** when `|p - q|² <= ε(p, q)²`, computed in f32 as
+//!   `dx·dx + dy·dy + dz·dz` (in that order) with `d = p - q`. [`Eps::Fixed`] uses one ε;
+//!   [`Eps::RangeAdaptive`] uses `ε = max(ε0, slope · max(z_p, z_q))`: the larger depth of the
+//!   pair keeps the relation symmetric. A point is its own neighbour.
+//! - A point is **core** when it has at least `min_points` (μ) neighbours, itself included.
+//! - **Clusters** are the connected components of core points under the neighbour relation.
+//! - A non-core point with at least one core neighbour is a **border** point of the cluster of
+//!   its nearest core neighbour (smallest squared distance; on a tie, the core point with the
+//!   lowest index). This rule is order-independent, unlike the classic expansion order.
+//!   Every other point is noise.
+//! - Clusters are numbered `0, 1, ...` in increasing order of their lowest-index core point, so
+//!   two runs on the same points give identical labels, not only identical partitions.
+//!
+//! # The organized search
+//! [`dbscan_organized`] works on a [`Selection`] of an [`OrganizedCloud`]: a neighbour `q` of
+//! `p` can only lie in a pixel window around `p`'s pixel, and only selected pixels are visited.
+//! The window half-sizes come from this bound (see [`window_radius`]):
+//!
+//! Let `p = (X, Y, Z)` at pixel `u = fx X / Z + cx` and `q = p + δ` with `|δ| <= R`, `Z > R`.
+//! Then `u_q - u_p = fx (Z δx - X δz) / (Z (Z + δz))`. By Cauchy-Schwarz,
+//! `|Z δx - X δz| <= sqrt(Z² + X²) · sqrt(δx² + δz²) <= sqrt(Z² + X²) · R`, and
+//! `Z (Z + δz) >= Z (Z - R) > 0`. Hence
+//! `|u_q - u_p| <= fx · R · sqrt(1 + ((u_p - cx) / fx)²) / (Z - R)`, and since pixel offsets are
+//! integers, the floor of that bound is a window half-width that misses nothing. The same holds
+//! for rows with `fy, cy`. When `Z <= R` the whole selection's bounding rectangle is searched.
+//!
+//! `R` is the largest distance a neighbour of `p` can have: `ε` for a fixed ε; for the adaptive ε,
+//! a neighbour `q` has `z_q <= Z + d` and `d <= max(ε0, slope · z_q)`, so either `d <= ε0` or
+//! `d <= slope (Z + d)`, i.e. `d <= slope · Z / (1 - slope)` (`slope < 1`; otherwise the whole
+//! rectangle is searched). `R` is then inflated by a relative `1e-4` plus `1e-5 m` plus `1e-6 Z`,
+//! which covers the f32 rounding of the deprojected points and of the distance test (a few ulps,
+//! below `1e-6` relative) so that the real-number argument above holds for the f32 test.
+//!
+//! Memory is bounded by the selection's bounding rectangle (a few arrays of it) and the
+//! selection itself: no neighbour lists are stored. Core flags are computed in parallel
+//! (rayon); the cluster pass is a sequential union-find that scans only the forward half of each
+//! window (each neighbour pair is met once, from its lower index).
+
+use nalgebra::Point3;
+use pickcell_camera::Intrinsics;
+use rayon::prelude::*;
+
+use super::{GeometryError, OrganizedCloud, Selection};
+
+/// The neighbourhood radius.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Eps {
+    /// One radius, metres (seed 1: 3.5 mm).
+    Fixed {
+        /// The radius, metres.
+        eps_m: f32,
+    },
+    /// `ε(z) = max(min_m, slope · z)` with `z` the larger depth of the pair, metres. The point
+    /// spacing of a depth camera grows as `z / f`, so `slope = k / f` keeps about `k` pixel
+    /// spacings in the radius at every range; see [`Eps::adaptive_pixels`].
+    RangeAdaptive {
+        /// Smallest radius, metres.
+        min_m: f32,
+        /// Metres of radius per metre of depth (must be below 1).
+        slope: f32,
+    },
+}
+
+impl Eps {
+    /// `ε(z) = max(min_m, k · z / f)` with `f = min(fx, fy)`: at least `k` pixel spacings.
+    pub fn adaptive_pixels(min_m: f32, k: f32, intrinsics: &Intrinsics) -> Self {
+        Self::RangeAdaptive {
+            min_m,
+            slope: (f64::from(k) / intrinsics.fx.min(intrinsics.fy)) as f32,
+        }
+    }
+
+    fn validate(&self) -> Result<(), GeometryError> {
+        match *self {
+            Self::Fixed { eps_m } => super::positive("eps_m", f64::from(eps_m)),
+            Self::RangeAdaptive { min_m, slope } => {
+                super::positive("min_m", f64::from(min_m))?;
+                if !(slope.is_finite() && (0.0..1.0).contains(&slope)) {
+                    return Err(GeometryError::BadParameter {
+                        name: "slope",
+                        value: f64::from(slope),
+                        why: "must be finite, >= 0 and < 1",
+                    });
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The squared radius for a pair at depths `za`, `zb` (symmetric in them).
+    #[inline(always)]
+    fn pair_eps2(&self, za: f32, zb: f32) -> f32 {
+        match *self {
+            Self::Fixed { eps_m } => eps_m * eps_m,
+            Self::RangeAdaptive { min_m, slope } => {
+                let z = if zb > za { zb } else { za };
+                let s = slope * z;
+                let e = if s > min_m { s } else { min_m };
+                e * e
+            }
+        }
+    }
+
+    /// Largest distance a neighbour of a point at depth `z` can have (before the rounding margin).
+    fn reach(&self, z: f32) -> f64 {
+        match *self {
+            Self::Fixed { eps_m } => f64::from(eps_m),
+            Self::RangeAdaptive { min_m, slope } => {
+                let s = f64::from(slope);
+                f64::from(min_m).max(s * f64::from(z) / (1.0 - s))
+            }
+        }
+    }
+}
+
+/// Parameters of DBSCAN.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DbscanParams {
+    /// Neighbourhood radius.
+    pub eps: Eps,
+    /// μ: a point is core with at least this many neighbours, itself included.
+    pub min_points: usize,
+}
+
+impl DbscanParams {
+    /// Seed 1's choice: ε = 3.5 mm, μ = 30.
+    pub const SEED: Self = Self {
+        eps: Eps::Fixed { eps_m: 0.0035 },
+        min_points: 30,
+    };
+}
+
+/// A DBSCAN result, one entry per input point (selection order for [`dbscan_organized`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Dbscan {
+    /// Cluster of each point, or [`Dbscan::NOISE`].
+    pub labels: Vec<u32>,
+    /// Whether each point is core.
+    pub is_core: Vec<bool>,
+    /// Number of points (core and border) in each cluster.
+    pub cluster_sizes: Vec<usize>,
+}
+
+impl Dbscan {
+    /// Label of a point in no cluster.
+    pub const NOISE: u32 = u32::MAX;
+
+    /// The cluster with the most points (lowest label on a tie), `None` when all is noise.
+    pub fn largest_cluster(&self) -> Option<u32> {
+        let mut best: Option<(usize, u32)> = None;
+        for (c, &n) in self.cluster_sizes.iter().enumerate() {
+            if best.is_none_or(|(m, _)| n > m) {
+                best = Some((n, c as u32));
+            }
+        }
+        best.map(|(_, c)| c)
+    }
+
+    /// Indices (into the input) of the points of cluster `c`.
+    pub fn members(&self, c: u32) -> impl Iterator<Item = usize> + '_ {
+        self.labels
+            .iter()
+            .enumerate()
+            .filter(move |(_, l)| **l == c)
+            .map(|(i, _)| i)
+    }
+
+    /// Seed 1's interfering-point removal rate when only the largest cluster is kept:
+    /// `(points - largest) / points`; 0 for no points, 1 when everything is noise.
+    pub fn removal_rate(&self) -> f32 {
+        let n = self.labels.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let kept = self
+            .largest_cluster()
+            .map_or(0, |c| self.cluster_sizes[c as usize]);
+        (n - kept) as f32 / n as f32
+    }
+}
+
+#[inline(always)]
+fn dist2(a: &Point3<f32>, b: &Point3<f32>) -> f32 {
+    let (dx, dy, dz) = (a.x - b.x, a.y - b.y, a.z - b.z);
+    dx * dx + dy * dy + dz * dz
+}
+
+fn validate(params: &DbscanParams) -> Result<(), GeometryError> {
+    params.eps.validate()?;
+    if params.min_points == 0 {
+        return Err(GeometryError::BadParameter {
+            name: "min_points",
+            value: 0.0,
+            why: "must be at least 1",
+        });
+    }
+    Ok(())
+}
+
+/// Union-find over point indices whose root is always the lowest index of its set.
+struct MinRootSets(Vec<u32>);
+
+impl MinRootSets {
+    fn new(n: usize) -> Self {
+        Self((0..n as u32).collect())
+    }
+
+    fn find(&mut self, mut i: u32) -> u32 {
+        while self.0[i as usize] != i {
+            let grand = self.0[self.0[i as usize] as usize];
+            self.0[i as usize] = grand;
+            i = grand;
+        }
+        i
+    }
+
+    fn union(&mut self, a: u32, b: u32) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+            self.0[hi as usize] = lo;
+        }
+    }
+}
+
+/// Nearest-core candidates of the non-core points: `(squared distance, core index)`, compared
+/// lexicographically so that discovery order does not matter.
+struct NearestCore(Vec<(f32, u32)>);
+
+impl NearestCore {
+    fn new(n: usize) -> Self {
+        Self(vec![(f32::INFINITY, u32::MAX); n])
+    }
+
+    fn offer(&mut self, point: u32, d2: f32, core: u32) {
+        let slot = &mut self.0[point as usize];
+        if d2 < slot.0 || (d2 == slot.0 && core < slot.1) {
+            *slot = (d2, core);
+        }
+    }
+}
+
+/// Labels from core flags, the core union-find and the border candidates.
+fn finish(is_core: Vec<bool>, mut sets: MinRootSets, nearest: NearestCore) -> Dbscan {
+    let n = is_core.len();
+    let mut labels = vec![Dbscan::NOISE; n];
+    let mut cluster_sizes = Vec::new();
+    // Roots are the lowest index of their set, so meeting roots in index order numbers the
+    // clusters by their lowest core point.
+    for i in 0..n {
+        if is_core[i] {
+            let r = sets.find(i as u32) as usize;
+            if r == i {
+                labels[i] = cluster_sizes.len() as u32;
+                cluster_sizes.push(0);
+            } else {
+                labels[i] = labels[r];
+            }
+        }
+    }
+    for i in 0..n {
+        if !is_core[i] {
+            let (_, c) = nearest.0[i];
+            if c != u32::MAX {
+                labels[i] = labels[c as usize];
+            }
+        }
+        if labels[i] != Dbscan::NOISE {
+            cluster_sizes[labels[i] as usize] += 1;
+        }
+    }
+    Dbscan {
+        labels,
+        is_core,
+        cluster_sizes,
+    }
+}
+
+/// Brute-force DBSCAN, O(n²): the reference for [`dbscan_organized`], same rules (see the module
+/// docs). Points may be in any frame; the adaptive ε reads their `z`. Non-finite points are
+/// nobody's neighbour, not even their own, so they are noise.
+pub fn dbscan_brute_force(points: &[Point3<f32>], params: &DbscanParams) -> Result<Dbscan, GeometryError> {
+    validate(params)?;
+    let n = points.len();
+    let eps = params.eps;
+    let near = |i: usize, j: usize| -> Option<f32> {
+        let d2 = dist2(&points[i], &points[j]);
+        (d2 <= eps.pair_eps2(points[i].z, points[j].z)).then_some(d2)
+    };
+    let is_core: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map(|i| (0..n).filter(|&j| near(i, j).is_some()).count() >= params.min_points)
+        .collect();
+    let mut sets = MinRootSets::new(n);
+    let mut nearest = NearestCore::new(n);
+    for i in 0..n {
+        for j in i + 1..n {
+            if !(is_core[i] || is_core[j]) {
+                continue;
+            }
+            if let Some(d2) = near(i, j) {
+                match (is_core[i], is_core[j]) {
+                    (true, true) => sets.union(i as u32, j as u32),
+                    (true, false) => nearest.offer(j as u32, d2, i as u32),
+                    _ => nearest.offer(i as u32, d2, j as u32),
+                }
+            }
+        }
+    }
+    Ok(finish(is_core, sets, nearest))
+}
+
+/// Half-widths `(columns, rows)` of the pixel window around pixel `(u, v)` at depth `z` that
+/// holds every point within `reach_m` of the point there (see the module docs for the proof),
+/// or `None` when the bound does not apply (`z` not beyond the reach) and the caller must search
+/// everything.
+pub fn window_radius(intrinsics: &Intrinsics, u: u32, v: u32, z: f32, reach_m: f64) -> Option<(u32, u32)> {
+    let z = f64::from(z);
+    let r = reach_m * (1.0 + 1e-4) + 1e-5 + 1e-6 * z;
+    if z.partial_cmp(&r) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    let a = (f64::from(u) - intrinsics.cx) / intrinsics.fx;
+    let b = (f64::from(v) - intrinsics.cy) / intrinsics.fy;
+    let ru = intrinsics.fx * r * (1.0 + a * a).sqrt() / (z - r);
+    let rv = intrinsics.fy * r * (1.0 + b * b).sqrt() / (z - r);
+    // Past u32 the window covers any image anyway.
+    Some((
+        ru.floor().min(f64::from(u32::MAX)) as u32,
+        rv.floor().min(f64::from(u32::MAX)) as u32,
+    ))
+}
+
+/// The selection laid out on its bounding rectangle: coordinates (NaN where not selected, so no
+/// distance test passes there) and the selection index of each pixel.
+struct Patch {
+    x0: u32,
+    y0: u32,
+    w: usize,
+    h: usize,
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    index: Vec<u32>,
+    /// Local pixel `(column, row)` of each selected point.
+    at: Vec<(u32, u32)>,
+}
+
+impl Patch {
+    fn new(cloud: &OrganizedCloud, sel: &Selection) -> Self {
+        let width = cloud.width();
+        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+        for &i in &sel.indices {
+            let (u, v) = (i % width, i / width);
+            x0 = x0.min(u);
+            x1 = x1.max(u);
+            y0 = y0.min(v);
+            y1 = y1.max(v);
+        }
+        if sel.indices.is_empty() {
+            (x0, y0, x1, y1) = (0, 0, 0, 0);
+        }
+        let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+        let mut patch = Self {
+            x0,
+            y0,
+            w,
+            h,
+            xs: vec![f32::NAN; w * h],
+            ys: vec![f32::NAN; w * h],
+            zs: vec![f32::NAN; w * h],
+            index: vec![u32::MAX; w * h],
+            at: Vec::with_capacity(sel.len()),
+        };
+        let pts = cloud.points();
+        for (k, &i) in sel.indices.iter().enumerate() {
+            let (lu, lv) = (i % width - x0, i / width - y0);
+            let l = lu as usize + lv as usize * w;
+            let p = pts[i as usize];
+            patch.xs[l] = p.x;
+            patch.ys[l] = p.y;
+            patch.zs[l] = p.z;
+            patch.index[l] = k as u32;
+            patch.at.push((lu, lv));
+        }
+        patch
+    }
+
+    /// Column range and row range of the window of selected point `k`, clipped to the patch.
+    fn window(&self, intrinsics: &Intrinsics, eps: &Eps, k: usize) -> (usize, usize, usize, usize) {
+        let (lu, lv) = self.at[k];
+        let l = lu as usize + lv as usize * self.w;
+        let z = self.zs[l];
+        match window_radius(intrinsics, lu + self.x0, lv + self.y0, z, eps.reach(z)) {
+            Some((ru, rv)) => (
+                (lu as usize).saturating_sub(ru as usize),
+                (lu as usize).saturating_add(ru as usize).min(self.w - 1),
+                (lv as usize).saturating_sub(rv as usize),
+                (lv as usize).saturating_add(rv as usize).min(self.h - 1),
+            ),
+            None => (0, self.w - 1, 0, self.h - 1),
+        }
+    }
+
+    /// Neighbours of point `k` (coordinates `p`) among columns `c0..=c1` of row `row`.
+    #[inline(always)]
+    fn count_row(&self, eps: &Eps, p: (f32, f32, f32), row: usize, c0: usize, c1: usize) -> usize {
+        let s = row * self.w;
+        let (xs, ys, zs) = (
+            &self.xs[s + c0..=s + c1],
+            &self.ys[s + c0..=s + c1],
+            &self.zs[s + c0..=s + c1],
+        );
+        let mut n = 0u32;
+        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+            let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            n += u32::from(d2 <= eps.pair_eps2(p.2, z));
+        }
+        n as usize
+    }
+}
+
+/// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
+/// holds every possible neighbour. Returns one entry per selected point, in selection order;
+/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`.
+///
+/// ```
+/// use pickcell::geometry::{OrganizedCloud, dbscan::{DbscanParams, Eps, dbscan_organized}};
+/// use pickcell_camera::{DepthImage, Intrinsics};
+/// let k = Intrinsics { width: 20, height: 20, fx: 500.0, fy: 500.0, cx: 10.0, cy: 10.0 };
+/// // A flat patch at 0.5 m (1 mm pixel spacing) with one far outlier.
+/// let mut data = vec![500u16; 400];
+/// data[0] = 900;
+/// let depth = DepthImage { width: 20, height: 20, data, scale_m: 0.001 };
+/// let cloud = OrganizedCloud::from_depth(&depth, &k).unwrap();
+/// let params = DbscanParams { eps: Eps::Fixed { eps_m: 0.0025 }, min_points: 10 };
+/// let result = dbscan_organized(&cloud, &cloud.select_valid(), &params).unwrap();
+/// assert_eq!(result.cluster_sizes, vec![399]);
+/// assert_eq!(result.labels[0], pickcell::geometry::Dbscan::NOISE);
+/// ```
+pub fn dbscan_organized(
+    cloud: &OrganizedCloud,
+    sel: &Selection,
+    params: &DbscanParams,
+) -> Result<Dbscan, GeometryError> {
+    validate(params)?;
+    let n = sel.len();
+    let n_max = cloud.points().len();
+    if let Some(&bad) = sel.indices.iter().find(|&&i| !cloud.is_valid(i as usize)) {
+        return Err(GeometryError::BadLength {
+            what: "selection (an index is out of range or has no depth)",
+            got: bad as usize,
+            expected: n_max,
+        });
+    }
+    if sel.indices.windows(2).any(|w| w[0] >= w[1]) {
+        return Err(GeometryError::BadParameter {
+            name: "selection indices",
+            value: f64::NAN,
+            why: "must be strictly increasing",
+        });
+    }
+    if n == 0 {
+        return Ok(Dbscan {
+            labels: Vec::new(),
+            is_core: Vec::new(),
+            cluster_sizes: Vec::new(),
+        });
+    }
+    let patch = Patch::new(cloud, sel);
+    let k_intr = cloud.intrinsics();
+    let eps = params.eps;
+    let mu = params.min_points;
+
+    // Pass 1: core flags, centre row first then outwards, stopping once μ is reached.
+    let is_core: Vec<bool> = (0..n)
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|k| {
+            let (c0, c1, r0, r1) = patch.window(k_intr, &eps, k);
+            let (lu, lv) = patch.at[k];
+            let l = lu as usize + lv as usize * patch.w;
+            let p = (patch.xs[l], patch.ys[l], patch.zs[l]);
+            let lv = lv as usize;
+            let mut count = patch.count_row(&eps, p, lv, c0, c1);
+            let mut d = 1;
+            while count < mu && (lv >= r0 + d || lv + d <= r1) {
+                if lv >= r0 + d {
+                    count += patch.count_row(&eps, p, lv - d, c0, c1);
+                }
+                if lv + d <= r1 {
+                    count += patch.count_row(&eps, p, lv + d, c0, c1);
+                }
+                d += 1;
+            }
+            count >= mu
+        })
+        .collect();
+
+    // Pass 2: forward half-windows; every neighbour pair is met once, from its lower index
+    // (selection order is pixel order).
+    let mut sets = MinRootSets::new(n);
+    let mut nearest = NearestCore::new(n);
+    for k in 0..n {
+        let (c0, c1, _, r1) = patch.window(k_intr, &eps, k);
+        let (lu, lv) = patch.at[k];
+        let l = lu as usize + lv as usize * patch.w;
+        let p = (patch.xs[l], patch.ys[l], patch.zs[l]);
+        let core_k = is_core[k];
+        for row in lv as usize..=r1 {
+            let start = if row == lv as usize { lu as usize + 1 } else { c0 };
+            if start > c1 {
+                continue;
+            }
+            let s = row * patch.w;
+            for col in start..=c1 {
+                let j = patch.index[s + col];
+                if j == u32::MAX {
+                    continue;
+                }
+                let core_j = is_core[j as usize];
+                if !(core_k || core_j) {
+                    continue;
+                }
+                let (x, y, z) = (patch.xs[s + col], patch.ys[s + col], patch.zs[s + col]);
+                let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 <= eps.pair_eps2(p.2, z) {
+                    match (core_k, core_j) {
+                        (true, true) => sets.union(k as u32, j),
+                        (true, false) => nearest.offer(j, d2, k as u32),
+                        _ => nearest.offer(k as u32, d2, j),
+                    }
+                }
+            }
+        }
+    }
+    Ok(finish(is_core, sets, nearest))
+}
+
+#[cfg(test)]
+mod tests {
+    use pickcell_camera::DepthImage;
+
+    use super::*;
+    use crate::geometry::plane::SplitMix64;
+
+    fn unit(rng: &mut SplitMix64) -> f64 {
+        (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A random scene: tilted planes (some near grazing), blobs, holes, far and near outliers.
+    fn random_cloud(seed: u64, w: u32, h: u32) -> OrganizedCloud {
+        let mut rng = SplitMix64::new(seed, 1);
+        let k = Intrinsics {
+            width: w,
+            height: h,
+            fx: 400.0 + 300.0 * unit(&mut rng),
+            fy: 400.0 + 300.0 * unit(&mut rng),
+            cx: f64::from(w) * (0.3 + 0.4 * unit(&mut rng)),
+            cy: f64::from(h) * (0.3 + 0.4 * unit(&mut rng)),
+        };
+        let (z0, gu, gv) = (
+            0.3 + 0.5 * unit(&mut rng),
+            0.02 * (unit(&mut rng) - 0.5),
+            0.02 * (unit(&mut rng) - 0.5),
+        );
+        let mut data = vec![0u16; (w * h) as usize];
+        for v in 0..h {
+            for u in 0..w {
+                let i = (u + v * w) as usize;
+                let r = unit(&mut rng);
+                let mut z = z0 + gu * f64::from(u) + gv * f64::from(v);
+                if u > w / 2 {
+                    z += 0.004; // a step
+                }
+                z += 0.0008 * (unit(&mut rng) - 0.5);
+                if r < 0.1 {
+                    continue; // hole
+                } else if r < 0.13 {
+                    z = 0.2 + 2.0 * unit(&mut rng); // outlier anywhere in range
+                }
+                data[i] = (z.max(0.01) / 0.0001) as u16;
+            }
+        }
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            data,
+            scale_m: 0.0001,
+        };
+        OrganizedCloud::from_depth(&depth, &k).expect("valid test input")
+    }
+
+    fn random_params(rng: &mut SplitMix64, k: &Intrinsics) -> DbscanParams {
+        let eps = if unit(rng) < 0.5 {
+            Eps::Fixed {
+                eps_m: (0.001 + 0.008 * unit(rng)) as f32,
+            }
+        } else {
+            Eps::adaptive_pixels(
+                (0.001 + 0.004 * unit(rng)) as f32,
+                (1.0 + 6.0 * unit(rng)) as f32,
+                k,
+            )
+        };
+        DbscanParams {
+            eps,
+            min_points: 1 + (unit(rng) * 40.0) as usize,
+        }
+    }
+
+    #[test]
+    fn organized_equals_brute_force_on_seeded_random_scenes() {
+        for seed in 0..24u64 {
+            let cloud = random_cloud(seed, 48 + (seed as u32 % 5) * 7, 40 + (seed as u32 % 3) * 5);
+            let mut rng = SplitMix64::new(seed, 2);
+            let keep_ratio = 0.5 + 0.5 * unit(&mut rng);
+            let sel = cloud.select_where(|_, _| unit(&mut rng) < keep_ratio);
+            let params = random_params(&mut rng, cloud.intrinsics());
+            let fast = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
+            let slow = dbscan_brute_force(&sel.points(&cloud), &params).expect("valid test input");
+            assert_eq!(fast, slow, "seed {seed}, {params:?}");
+        }
+    }
+
+    #[test]
+    fn random_scenes_exercise_cores_borders_and_several_clusters() {
+        // Guard against the equality test passing on trivial results.
+        let (mut borders, mut multi, mut noise) = (0, 0, 0);
+        for seed in 0..24u64 {
+            let cloud = random_cloud(seed, 48 + (seed as u32 % 5) * 7, 40 + (seed as u32 % 3) * 5);
+            let mut rng = SplitMix64::new(seed, 2);
+            let keep_ratio = 0.5 + 0.5 * unit(&mut rng);
+            let sel = cloud.select_where(|_, _| unit(&mut rng) < keep_ratio);
+            let params = random_params(&mut rng, cloud.intrinsics());
+            let r = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
+            borders += r
+                .labels
+                .iter()
+                .zip(&r.is_core)
+                .filter(|(l, c)| !**c && **l != Dbscan::NOISE)
+                .count();
+            multi += usize::from(r.cluster_sizes.len() > 1);
+            noise += r.labels.iter().filter(|l| **l == Dbscan::NOISE).count();
+        }
+        assert!(
+            borders > 100 && multi > 3 && noise > 100,
+            "{borders} {multi} {noise}"
+        );
+    }
+
+    #[test]
+    fn window_bound_holds_for_every_pair_within_reach() {
+        // Every pixel pair of steep, grazing and corner geometry: if the points are within R,
+        // the offset is inside the window of each of them.
+        for seed in 0..6u64 {
+            let cloud = random_cloud(100 + seed, 64, 48);
+            let k = *cloud.intrinsics();
+            let reach = 0.004 + 0.004 * seed as f64;
+            let sel = cloud.select_valid();
+            let pts = sel.points(&cloud);
+            let mut pairs = 0;
+            for (a, &ia) in sel.indices.iter().enumerate() {
+                let (ua, va) = (ia % 64, ia / 64);
+                let win = window_radius(&k, ua, va, pts[a].z, reach);
+                for (b, &ib) in sel.indices.iter().enumerate() {
+                    if f64::from(dist2(&pts[a], &pts[b])).sqrt() > reach {
+                        continue;
+                    }
+                    pairs += 1;
+                    let (ub, vb) = (ib % 64, ib / 64);
+                    if let Some((ru, rv)) = win {
+                        assert!(ua.abs_diff(ub) <= ru && va.abs_diff(vb) <= rv, "seed {seed}");
+                    }
+                }
+            }
+            assert!(pairs > 3 * sel.len(), "{pairs}");
+        }
+    }
+
+    #[test]
+    fn a_point_counts_itself_and_bad_parameters_are_refused() {
+        let pts = [Point3::new(0.0f32, 0.0, 1.0), Point3::new(0.1, 0.0, 1.0)];
+        let one = DbscanParams {
+            eps: Eps::Fixed { eps_m: 0.01 },
+            min_points: 1,
+        };
+        let r = dbscan_brute_force(&pts, &one).expect("valid test input");
+        assert_eq!(r.cluster_sizes, vec![1, 1]);
+        let two = DbscanParams { min_points: 2, ..one };
+        let r = dbscan_brute_force(&pts, &two).expect("valid test input");
+        assert!(r.cluster_sizes.is_empty() && r.removal_rate() == 1.0);
+        assert!(dbscan_brute_force(&pts, &DbscanParams { min_points: 0, ..one }).is_err());
+        let bad = DbscanParams {
+            eps: Eps::RangeAdaptive {
+                min_m: 0.001,
+                slope: 1.5,
+            },
+            min_points: 3,
+        };
+        assert!(dbscan_brute_force(&pts, &bad).is_err());
+    }
+
+    #[test]
+    fn border_points_go_to_the_nearest_core() {
+        // Two collinear runs of cores with one point in the gap, 5 mm from the left run's end
+        // and 4.5 mm from the right one's: both are within ε, the right one is nearer.
+        let mut pts: Vec<Point3<f32>> = Vec::new();
+        for i in 0..11 {
+            pts.push(Point3::new(-0.001 * i as f32, 0.0, 1.0));
+            pts.push(Point3::new(0.0095 + 0.001 * i as f32, 0.0, 1.0));
+        }
+        pts.push(Point3::new(0.005, 0.0, 1.0));
+        let params = DbscanParams {
+            eps: Eps::Fixed { eps_m: 0.0051 },
+            min_points: 5,
+        };
+        let r = dbscan_brute_force(&pts, &params).expect("valid test input");
+        assert_eq!(r.cluster_sizes.len(), 2);
+        assert!(!r.is_core[22]);
+        assert_eq!(r.labels[22], r.labels[1]);
+        assert_ne!(r.labels[22], r.labels[0]);
+    }
+}
