@@ -16,11 +16,13 @@
 
 pub mod cloud;
 pub mod dbscan;
+pub mod obb;
 pub mod plane;
 pub mod voxel;
 
 pub use cloud::{OrganizedCloud, Selection};
 pub use dbscan::{Dbscan, DbscanParams, Eps, dbscan_brute_force, dbscan_organized};
+pub use obb::Obb;
 pub use plane::{Plane, PlaneFit, RansacParams, segment_plane};
 pub use voxel::voxel_down_sample;
 

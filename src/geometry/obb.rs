@@ -1,0 +1,424 @@
+//! Oriented bounding boxes: the PCA box and a minimal-volume refinement of it.
+//!
+//! [`Obb::pca`] takes the eigenvectors of the points' covariance as axes and fits the extents to
+//! the points. [`Obb::min_volume`] starts from it and, for each of the box's three axes in turn,
+//! keeps that axis, projects the points on the plane of the other two and replaces those two by
+//! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
+//! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
+//! repeat until none shrinks the volume. Every candidate contains all points and the PCA box is
+//! one of them, so the result is never larger than the PCA box.
+//!
+//! # Axis convention
+//! Box axes are the columns of `rotation`, sorted by extent, longest first. Signs are fixed so
+//! that `axis0 · x̂ >= 0` and `axis1 · ŷ >= 0` (camera x right and y down when the points are in
+//! the camera frame) and `axis2 = axis0 × axis1` (right-handed). The description depends only
+//! on the box, not on point order, so a still scene keeps its axes from frame to frame, except
+//! where two extents are nearly equal or an axis is nearly perpendicular to its reference: there
+//! any convention must jump, and the box itself stays the same.
+
+use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vector3};
+
+/// An oriented box in the points' frame: `center + rotation · (s ⊙ extents / 2)` for
+/// `s ∈ [-1, 1]³`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obb {
+    /// Centre of the box, metres.
+    pub center: Point3<f32>,
+    /// Columns are the box axes (see the module docs for their order and signs).
+    pub rotation: Rotation3<f32>,
+    /// Full edge lengths along the axes, metres, `extents.x >= extents.y >= extents.z`.
+    pub extents: Vector3<f32>,
+}
+
+/// Axes (columns, orthonormal) and the box they give on `points`: (centre, extents, volume).
+fn fit_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
+    let mut lo = Vector3::repeat(f64::INFINITY);
+    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    let at = axes.transpose();
+    for p in points {
+        let q = at * p.coords.cast::<f64>();
+        lo = lo.inf(&q);
+        hi = hi.sup(&q);
+    }
+    let ext = hi - lo;
+    let center = axes * ((lo + hi) * 0.5);
+    (center, ext, ext.x * ext.y * ext.z)
+}
+
+/// Convex hull of 2D points (counter-clockwise, no collinear vertices), Andrew's monotone chain
+/// after dropping the points strictly inside the octagon of extreme points (Akl-Toussaint).
+fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+    if points.len() < 3 {
+        return points.to_vec();
+    }
+    let dirs = [
+        Vector2::new(1.0, 0.0),
+        Vector2::new(1.0, 1.0),
+        Vector2::new(0.0, 1.0),
+        Vector2::new(-1.0, 1.0),
+        Vector2::new(-1.0, 0.0),
+        Vector2::new(-1.0, -1.0),
+        Vector2::new(0.0, -1.0),
+        Vector2::new(1.0, -1.0),
+    ];
+    let mut extreme = [points[0]; 8];
+    for p in points {
+        for (e, d) in extreme.iter_mut().zip(&dirs) {
+            if p.coords.dot(d) > e.coords.dot(d) {
+                *e = *p;
+            }
+        }
+    }
+    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| (a - o).perp(&(b - o));
+    // The extremes are in counter-clockwise order; a point strictly left of every octagon edge
+    // (by a margin) is inside it and cannot be a hull vertex.
+    let scale = points
+        .iter()
+        .fold(0.0f64, |m, p| m.max(p.x.abs()).max(p.y.abs()))
+        .max(1e-12);
+    let margin = 1e-9 * scale * scale;
+    let mut rest: Vec<Point2<f64>> = points
+        .iter()
+        .filter(|p| {
+            !(0..8).all(|i| {
+                let (a, b) = (&extreme[i], &extreme[(i + 1) % 8]);
+                a == b || cross(a, b, p) > margin
+            })
+        })
+        .copied()
+        .collect();
+    rest.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    rest.dedup();
+    if rest.len() < 3 {
+        return rest;
+    }
+    let mut hull: Vec<Point2<f64>> = Vec::with_capacity(rest.len() + 1);
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Point2<f64>>> = if pass == 0 {
+            Box::new(rest.iter())
+        } else {
+            Box::new(rest.iter().rev())
+        };
+        for p in iter {
+            while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(*p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
+fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+    let hull = convex_hull(points);
+    if hull.len() < 3 {
+        return None;
+    }
+    let mut best: Option<(Vector2<f64>, f64)> = None;
+    for i in 0..hull.len() {
+        let e = hull[(i + 1) % hull.len()] - hull[i];
+        let len = e.norm();
+        if len <= 0.0 {
+            continue;
+        }
+        let d = e / len;
+        let n = Vector2::new(-d.y, d.x);
+        let (mut lo_d, mut hi_d, mut lo_n, mut hi_n) =
+            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for p in &hull {
+            let (a, b) = (p.coords.dot(&d), p.coords.dot(&n));
+            lo_d = lo_d.min(a);
+            hi_d = hi_d.max(a);
+            lo_n = lo_n.min(b);
+            hi_n = hi_n.max(b);
+        }
+        let area = (hi_d - lo_d) * (hi_n - lo_n);
+        if best.is_none_or(|(_, a)| area < a) {
+            best = Some((d, area));
+        }
+    }
+    best
+}
+
+impl Obb {
+    /// The PCA box: axes are the eigenvectors of the covariance (f64), extents and centre fitted
+    /// to the points. `None` when there are no points or a coordinate is not finite.
+    /// One point gives a box of zero extents at that point.
+    pub fn pca(points: &[Point3<f32>]) -> Option<Self> {
+        let axes = pca_axes(points)?;
+        let (center, ext, _) = fit_to_axes(points, &axes);
+        Some(Self::canonical(center, axes, ext))
+    }
+
+    /// The minimal-volume refinement of the PCA box (module docs): never larger than
+    /// [`Obb::pca`], always containing every point. `None` as for [`Obb::pca`].
+    pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
+        let mut axes = pca_axes(points)?;
+        let (mut center, mut ext, mut volume) = fit_to_axes(points, &axes);
+        let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+        for _round in 0..8 {
+            // Every axis of this round's frame is kept in turn; the best of the three wins.
+            let base = axes;
+            let mut best: Option<(Matrix3<f64>, Vector3<f64>, Vector3<f64>, f64)> = None;
+            for keep in 0..3 {
+                let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
+                let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
+                plane.clear();
+                plane.extend(points.iter().map(|p| {
+                    let q = p.coords.cast::<f64>();
+                    Point2::new(q.dot(&ua), q.dot(&ub))
+                }));
+                let Some((d, _)) = min_area_rectangle(&plane) else {
+                    continue;
+                };
+                let new_a = (ua * d.x + ub * d.y).normalize();
+                let new_b = base.column(keep).cross(&new_a);
+                let mut cand = base;
+                cand.set_column(a, &new_a);
+                cand.set_column(b, &new_b);
+                let (c, e, v) = fit_to_axes(points, &cand);
+                if best.as_ref().is_none_or(|b| v < b.3) {
+                    best = Some((cand, c, e, v));
+                }
+            }
+            match best {
+                Some((cand, c, e, v)) if v < volume * (1.0 - 1e-9) => {
+                    (axes, center, ext, volume) = (cand, c, e, v)
+                }
+                _ => break,
+            }
+        }
+        Some(Self::canonical(center, axes, ext))
+    }
+
+    /// Sorts the axes by extent (longest first), fixes their signs (module docs) and builds the box.
+    fn canonical(center: Vector3<f64>, axes: Matrix3<f64>, ext: Vector3<f64>) -> Self {
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&i, &j| ext[j].total_cmp(&ext[i]));
+        let mut a0 = axes.column(order[0]).into_owned();
+        let mut a1 = axes.column(order[1]).into_owned();
+        if a0.x < 0.0 {
+            a0 = -a0;
+        }
+        if a1.y < 0.0 {
+            a1 = -a1;
+        }
+        let a2 = a0.cross(&a1);
+        let m = Matrix3::from_columns(&[a0, a1, a2]).cast::<f32>();
+        Self {
+            center: Point3::from(center.cast::<f32>()),
+            rotation: Rotation3::from_matrix_unchecked(m),
+            extents: Vector3::new(ext[order[0]], ext[order[1]], ext[order[2]]).cast::<f32>(),
+        }
+    }
+
+    /// Volume, cubic metres.
+    pub fn volume(&self) -> f32 {
+        self.extents.x * self.extents.y * self.extents.z
+    }
+
+    /// The eight corners: bit `i` of the corner index picks the + side of axis `i`.
+    pub fn corners(&self) -> [Point3<f32>; 8] {
+        let h = self.extents * 0.5;
+        std::array::from_fn(|k| {
+            let s = Vector3::new(
+                if k & 1 != 0 { h.x } else { -h.x },
+                if k & 2 != 0 { h.y } else { -h.y },
+                if k & 4 != 0 { h.z } else { -h.z },
+            );
+            self.center + self.rotation * s
+        })
+    }
+
+    /// True when `p` is inside the box grown by `tolerance_m` on every side.
+    pub fn contains(&self, p: &Point3<f32>, tolerance_m: f32) -> bool {
+        let q = self.rotation.inverse_transform_vector(&(p - self.center));
+        let h = self.extents * 0.5;
+        (0..3).all(|i| q[i].abs() <= h[i] + tolerance_m)
+    }
+
+    /// Unit axis `i` (0 longest, 2 shortest) as a vector.
+    pub fn axis(&self, i: usize) -> Vector3<f32> {
+        self.rotation.matrix().column(i).into_owned()
+    }
+}
+
+/// Eigenvectors of the covariance as orthonormal, right-handed columns.
+fn pca_axes(points: &[Point3<f32>]) -> Option<Matrix3<f64>> {
+    if points.is_empty()
+        || points
+            .iter()
+            .any(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
+    {
+        return None;
+    }
+    let n = points.len() as f64;
+    let c = points
+        .iter()
+        .fold(Vector3::<f64>::zeros(), |a, p| a + p.coords.cast::<f64>())
+        / n;
+    let mut cov = Matrix3::<f64>::zeros();
+    for p in points {
+        let d = p.coords.cast::<f64>() - c;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov / n);
+    let mut axes = eig.eigenvectors;
+    // Re-orthonormalise (eigen solvers return orthogonal vectors to rounding) and make it a rotation.
+    let a0 = axes.column(0).normalize();
+    let a1 = (axes.column(1) - a0 * a0.dot(&axes.column(1))).normalize();
+    let a2 = a0.cross(&a1);
+    axes = Matrix3::from_columns(&[a0, a1, a2]);
+    axes.iter().all(|v| v.is_finite()).then_some(axes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::plane::SplitMix64;
+
+    fn unit(rng: &mut SplitMix64) -> f32 {
+        (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    fn random_rotation(rng: &mut SplitMix64) -> Rotation3<f32> {
+        let axis = Vector3::new(unit(rng) - 0.5, unit(rng) - 0.5, unit(rng) - 0.5);
+        Rotation3::from_scaled_axis(axis.normalize() * (unit(rng) * std::f32::consts::PI))
+    }
+
+    /// Points on the faces of a box (with its corners), random pose.
+    fn box_points(rng: &mut SplitMix64, ext: Vector3<f32>, n: usize) -> (Vec<Point3<f32>>, Obb) {
+        let rot = random_rotation(rng);
+        let center = Point3::new(unit(rng) - 0.5, unit(rng) - 0.5, 0.5 + unit(rng));
+        let truth = Obb {
+            center,
+            rotation: rot,
+            extents: ext,
+        };
+        let mut pts: Vec<Point3<f32>> = truth.corners().to_vec();
+        for _ in 0..n {
+            let face = (rng.next_u64() % 6) as usize;
+            let mut s = Vector3::new(
+                unit(rng) * 2.0 - 1.0,
+                unit(rng) * 2.0 - 1.0,
+                unit(rng) * 2.0 - 1.0,
+            );
+            s[face / 2] = if face % 2 == 0 { -1.0 } else { 1.0 };
+            pts.push(center + rot * s.component_mul(&(ext * 0.5)));
+        }
+        (pts, truth)
+    }
+
+    #[test]
+    fn min_volume_recovers_a_posed_box() {
+        let mut rng = SplitMix64::new(5, 0);
+        for trial in 0..20 {
+            let ext = Vector3::new(0.2 + 0.1 * unit(&mut rng), 0.12, 0.03 + 0.05 * unit(&mut rng));
+            let (pts, truth) = box_points(&mut rng, ext, 3000);
+            let b = Obb::min_volume(&pts).expect("box");
+            // Tolerances: 0.1 mm on centre and extents, 1e-3 on axis directions (up to sign).
+            assert!((b.center - truth.center).norm() < 1e-4, "trial {trial}");
+            assert!(
+                (b.extents - truth.extents).norm() < 1e-4,
+                "trial {trial}: {:?}",
+                b.extents
+            );
+            for i in 0..3 {
+                let t = truth.rotation.matrix().column(i).into_owned();
+                assert!(b.axis(i).dot(&t).abs() > 1.0 - 1e-3, "trial {trial} axis {i}");
+            }
+            let pca = Obb::pca(&pts).expect("box");
+            assert!(b.volume() <= pca.volume() * (1.0 + 1e-5));
+            assert!(pts.iter().all(|p| b.contains(p, 1e-5) && pca.contains(p, 1e-5)));
+        }
+    }
+
+    #[test]
+    fn min_volume_beats_a_misled_pca_and_contains_everything() {
+        // A flat box whose points crowd along a diagonal band: PCA tilts, the refinement does not.
+        let mut rng = SplitMix64::new(9, 0);
+        let mut improved = 0;
+        for _ in 0..10 {
+            let ext = Vector3::new(0.2, 0.15, 0.02);
+            let (mut pts, truth) = box_points(&mut rng, ext, 200);
+            for _ in 0..3000 {
+                let t = unit(&mut rng) * 2.0 - 1.0;
+                let s = Vector3::new(
+                    t,
+                    t * 0.9 + (unit(&mut rng) - 0.5) * 0.1,
+                    unit(&mut rng) * 2.0 - 1.0,
+                );
+                pts.push(truth.center + truth.rotation * s.component_mul(&(ext * 0.5)));
+            }
+            let (pca, min) = (Obb::pca(&pts).expect("box"), Obb::min_volume(&pts).expect("box"));
+            assert!(min.volume() <= pca.volume() * (1.0 + 1e-6));
+            assert!(
+                (min.volume() - truth.volume()).abs() < 1e-3 * truth.volume() + 1e-9,
+                "{} {} {}",
+                min.volume(),
+                truth.volume(),
+                pca.volume()
+            );
+            assert!(pts.iter().all(|p| min.contains(p, 1e-5)));
+            improved += usize::from(min.volume() < 0.95 * pca.volume());
+        }
+        assert!(improved >= 8, "PCA should be visibly worse here ({improved}/10)");
+    }
+
+    #[test]
+    fn axes_are_canonical_under_shuffles_and_small_noise() {
+        let mut rng = SplitMix64::new(11, 0);
+        let (pts, _) = box_points(&mut rng, Vector3::new(0.25, 0.1, 0.05), 2000);
+        let reference = Obb::min_volume(&pts).expect("box");
+        let r = reference.rotation.matrix();
+        assert!(r.column(0).x >= 0.0 && r.column(1).y >= 0.0);
+        assert!((r.determinant() - 1.0).abs() < 1e-4);
+        assert!(reference.extents.x >= reference.extents.y && reference.extents.y >= reference.extents.z);
+        for trial in 0..10u64 {
+            let mut shuffled = pts.clone();
+            let mut r2 = SplitMix64::new(trial, 3);
+            for i in (1..shuffled.len()).rev() {
+                shuffled.swap(i, r2.below(i + 1));
+            }
+            for p in &mut shuffled {
+                *p += Vector3::new(unit(&mut r2) - 0.5, unit(&mut r2) - 0.5, unit(&mut r2) - 0.5) * 2e-4;
+            }
+            for b in [
+                Obb::min_volume(&shuffled).expect("box"),
+                Obb::pca(&shuffled).expect("box"),
+            ] {
+                for i in 0..3 {
+                    assert!(
+                        b.axis(i).dot(&reference.axis(i)) > 0.99,
+                        "trial {trial} axis {i} flipped"
+                    );
+                }
+                assert!((b.center - reference.center).norm() < 1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn corners_volume_and_degenerate_input() {
+        let b = Obb {
+            center: Point3::new(1.0, 2.0, 3.0),
+            rotation: Rotation3::from_euler_angles(0.3, -0.2, 1.0),
+            extents: Vector3::new(0.4, 0.2, 0.1),
+        };
+        assert!((b.volume() - 0.008).abs() < 1e-7);
+        let refit = Obb::min_volume(&b.corners()).expect("box");
+        assert!((refit.volume() - b.volume()).abs() < 1e-6);
+        assert!(b.corners().iter().all(|c| b.contains(c, 1e-6)));
+        assert!(!b.contains(&Point3::new(1.0, 2.0, 3.2), 0.0));
+        assert!(Obb::pca(&[]).is_none());
+        assert!(Obb::min_volume(&[Point3::new(f32::NAN, 0.0, 0.0)]).is_none());
+        let one = Obb::min_volume(&[Point3::new(0.1, 0.2, 0.3)]).expect("box");
+        assert_eq!(one.volume(), 0.0);
+        let line: Vec<_> = (0..10).map(|i| Point3::new(i as f32 * 0.01, 0.0, 1.0)).collect();
+        let l = Obb::min_volume(&line).expect("box");
+        assert!((l.extents.x - 0.09).abs() < 1e-6 && l.extents.y < 1e-6);
+    }
+}
