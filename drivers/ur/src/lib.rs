@@ -2,7 +2,8 @@
 //!
 //! - [`arm`]: the [`Arm`](arm::Arm) trait every backend implements, the robot state it reports
 //!   and the [`MotionHandle`](arm::MotionHandle) a motion returns.
-//! - [`kinematics`]: DH models of the UR family, forward kinematics (and the analytic IK).
+//! - [`kinematics`]: DH models of the UR family, forward kinematics, the analytic inverse (all
+//!   eight solutions, joint limits, TCP offset) and the UR pose-vector conversions.
 //!
 //! Everything reaches a robot over TCP with UR's own protocols (RTDE 30004, dashboard 29999,
 //! script port 30002/30003); the simulated controller speaks the same bytes on loopback.
