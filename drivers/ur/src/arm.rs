@@ -251,6 +251,14 @@ pub enum ArmError {
     /// The motion was stopped by [`Arm::stop`].
     #[error("motion stopped")]
     Stopped,
+    /// A configuration value is invalid.
+    #[error("config `{key}`: {reason}")]
+    Config {
+        /// The key, as written in the config file.
+        key: String,
+        /// What is wrong with it.
+        reason: String,
+    },
 }
 
 /// The handle a motion returns. Await [`MotionHandle::wait`] for the outcome.

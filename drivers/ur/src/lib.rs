@@ -4,9 +4,16 @@
 //!   and the [`MotionHandle`](arm::MotionHandle) a motion returns.
 //! - [`kinematics`]: DH models of the UR family, forward kinematics, the analytic inverse (all
 //!   eight solutions, joint limits, TCP offset) and the UR pose-vector conversions.
+//! - [`fake`]: [`FakeArm`](fake::FakeArm), recording commands and injecting faults.
+//! - [`safety`]: safety rules as [`Arm`](arm::Arm) wrappers (state and stop latch, speed caps,
+//!   joint limits, workspace box) and their [`SafetyConfig`](safety::SafetyConfig).
+//! - [`io`]: the robot's digital I/O as a gripper's [`DigitalIo`](pickcell_gripper::DigitalIo).
 //!
 //! Everything reaches a robot over TCP with UR's own protocols (RTDE 30004, dashboard 29999,
 //! script port 30002/30003); the simulated controller speaks the same bytes on loopback.
 
 pub mod arm;
+pub mod fake;
+pub mod io;
 pub mod kinematics;
+pub mod safety;
