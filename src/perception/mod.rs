@@ -6,6 +6,8 @@
 
 use pickcell_camera::Frame;
 
+pub mod onnx;
+
 /// A rectangle of pixels: columns `x..x + w`, rows `y..y + h`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PixelRect {
