@@ -179,3 +179,73 @@ impl Pacer {
         due
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(v: u64) -> Duration {
+        Duration::from_millis(v)
+    }
+
+    #[test]
+    fn recorded_pace_keeps_the_stamp_gaps() {
+        let mut p = Pacer::new(Pace::Recorded, ms(50));
+        // Stamps 10.000, 10.100, 10.250 s; the clock reads 5 s at the start.
+        assert_eq!(p.next_due(ms(5000), ms(10_000)), ms(5000));
+        assert_eq!(p.next_due(ms(5001), ms(10_100)), ms(5100));
+        assert_eq!(p.next_due(ms(5100), ms(10_250)), ms(5250));
+        // The stamps start again (a loop): the wrap gap.
+        assert_eq!(p.next_due(ms(5250), ms(10_000)), ms(5300));
+    }
+
+    #[test]
+    fn a_late_caller_gets_the_frame_now_and_no_burst() {
+        let mut p = Pacer::new(Pace::Recorded, ms(50));
+        assert_eq!(p.next_due(ms(0), ms(0)), ms(0));
+        // The caller took 1 s over the frame; the next two are 100 ms apart in the recording.
+        assert_eq!(p.next_due(ms(1000), ms(100)), ms(1000));
+        assert_eq!(p.next_due(ms(1001), ms(200)), ms(1100));
+    }
+
+    #[test]
+    fn fps_pace_is_periodic_and_max_never_waits() {
+        let mut p = Pacer::new(Pace::Fps(20.0), ms(0));
+        let dues: Vec<Duration> = (0..4).map(|_| p.next_due(ms(0), ms(0))).collect();
+        assert_eq!(dues, vec![ms(0), ms(50), ms(100), ms(150)]);
+        let mut m = Pacer::new(Pace::Max, ms(50));
+        assert_eq!(m.next_due(ms(7), ms(1)), ms(7));
+        assert_eq!(m.next_due(ms(8), ms(500)), ms(8));
+    }
+
+    #[test]
+    fn fps_must_be_finite_and_positive() {
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(Pace::Fps(bad).validate().is_err(), "{bad}");
+        }
+        assert!(Pace::Fps(30.0).validate().is_ok());
+        assert!(Pace::Recorded.validate().is_ok());
+    }
+
+    #[test]
+    fn manual_clock_records_only_real_waits() {
+        let c = ManualClock::new();
+        c.sleep_until(ms(0));
+        c.advance(ms(10));
+        c.sleep_until(ms(5));
+        c.sleep_until(ms(30));
+        assert_eq!(c.now(), ms(30));
+        assert_eq!(c.wakes(), vec![ms(30)]);
+    }
+
+    #[test]
+    fn pace_reads_from_toml_like_json() {
+        let p: Pace = serde_json::from_str(r#""recorded""#).expect("recorded");
+        assert_eq!(p, Pace::Recorded);
+        let p: Pace = serde_json::from_str(r#"{"fps": 12.5}"#).expect("fps");
+        assert_eq!(p, Pace::Fps(12.5));
+        let p: Pace = serde_json::from_str(r#""max""#).expect("max");
+        assert_eq!(p, Pace::Max);
+        assert!(serde_json::from_str::<Pace>(r#""fast""#).is_err());
+    }
+}
