@@ -39,6 +39,8 @@
 //! (rayon); the cluster pass is a sequential union-find that scans only the forward half of each
 //! window (each neighbour pair is met once, from its lower index).
 
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+
 use nalgebra::Point3;
 use pickcell_camera::Intrinsics;
 use rayon::prelude::*;
@@ -200,51 +202,71 @@ fn validate(params: &DbscanParams) -> Result<(), GeometryError> {
     Ok(())
 }
 
-/// Union-find over point indices whose root is always the lowest index of its set.
-struct MinRootSets(Vec<u32>);
+/// Union-find over point indices whose root is always the lowest index of its set, safe to use
+/// from several threads: a link only ever goes from a root to a lower index (by compare-and-swap
+/// on the root), so there are no cycles and the final root of a set is its lowest index,
+/// whatever the order of the unions.
+struct MinRootSets(Vec<AtomicU32>);
 
 impl MinRootSets {
     fn new(n: usize) -> Self {
-        Self((0..n as u32).collect())
+        Self((0..n as u32).map(AtomicU32::new).collect())
     }
 
-    fn find(&mut self, mut i: u32) -> u32 {
-        while self.0[i as usize] != i {
-            let grand = self.0[self.0[i as usize] as usize];
-            self.0[i as usize] = grand;
-            i = grand;
+    fn find(&self, mut i: u32) -> u32 {
+        loop {
+            let p = self.0[i as usize].load(Ordering::Acquire);
+            if p == i {
+                return i;
+            }
+            let g = self.0[p as usize].load(Ordering::Acquire);
+            if g != p {
+                // Path halving; losing the race only leaves a longer path.
+                let _ = self.0[i as usize].compare_exchange_weak(p, g, Ordering::AcqRel, Ordering::Relaxed);
+            }
+            i = g;
         }
-        i
     }
 
-    fn union(&mut self, a: u32, b: u32) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra != rb {
+    fn union(&self, a: u32, b: u32) {
+        loop {
+            let (ra, rb) = (self.find(a), self.find(b));
+            if ra == rb {
+                return;
+            }
             let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-            self.0[hi as usize] = lo;
+            if self.0[hi as usize]
+                .compare_exchange(hi, lo, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+            {
+                return;
+            }
         }
     }
 }
 
-/// Nearest-core candidates of the non-core points: `(squared distance, core index)`, compared
-/// lexicographically so that discovery order does not matter.
-struct NearestCore(Vec<(f32, u32)>);
+/// Nearest-core candidates of the non-core points: `(squared distance bits << 32) | core index`,
+/// kept by atomic minimum. Squared distances are finite and non-negative, so their bit patterns
+/// order like the numbers and the minimum is the lexicographic `(distance, index)` minimum,
+/// independent of discovery order.
+struct NearestCore(Vec<AtomicU64>);
 
 impl NearestCore {
     fn new(n: usize) -> Self {
-        Self(vec![(f32::INFINITY, u32::MAX); n])
+        Self((0..n).map(|_| AtomicU64::new(u64::MAX)).collect())
     }
 
-    fn offer(&mut self, point: u32, d2: f32, core: u32) {
-        let slot = &mut self.0[point as usize];
-        if d2 < slot.0 || (d2 == slot.0 && core < slot.1) {
-            *slot = (d2, core);
+    fn offer(&self, point: u32, d2: f32, core: u32) {
+        let key = (u64::from(d2.to_bits()) << 32) | u64::from(core);
+        let slot = &self.0[point as usize];
+        if key < slot.load(Ordering::Relaxed) {
+            slot.fetch_min(key, Ordering::AcqRel);
         }
     }
 }
 
 /// Labels from core flags, the core union-find and the border candidates.
-fn finish(is_core: Vec<bool>, mut sets: MinRootSets, nearest: NearestCore) -> Dbscan {
+fn finish(is_core: Vec<bool>, sets: MinRootSets, nearest: NearestCore) -> Dbscan {
     let n = is_core.len();
     let mut labels = vec![Dbscan::NOISE; n];
     let mut cluster_sizes = Vec::new();
@@ -263,9 +285,9 @@ fn finish(is_core: Vec<bool>, mut sets: MinRootSets, nearest: NearestCore) -> Db
     }
     for i in 0..n {
         if !is_core[i] {
-            let (_, c) = nearest.0[i];
-            if c != u32::MAX {
-                labels[i] = labels[c as usize];
+            let key = nearest.0[i].load(Ordering::Acquire);
+            if key != u64::MAX {
+                labels[i] = labels[(key & 0xFFFF_FFFF) as usize];
             }
         }
         if labels[i] != Dbscan::NOISE {
@@ -294,8 +316,8 @@ pub fn dbscan_brute_force(points: &[Point3<f32>], params: &DbscanParams) -> Resu
         .into_par_iter()
         .map(|i| (0..n).filter(|&j| near(i, j).is_some()).count() >= params.min_points)
         .collect();
-    let mut sets = MinRootSets::new(n);
-    let mut nearest = NearestCore::new(n);
+    let sets = MinRootSets::new(n);
+    let nearest = NearestCore::new(n);
     for i in 0..n {
         for j in i + 1..n {
             if !(is_core[i] || is_core[j]) {
@@ -334,8 +356,41 @@ pub fn window_radius(intrinsics: &Intrinsics, u: u32, v: u32, z: f32, reach_m: f
     ))
 }
 
+/// The pair radius as a monomorphised kernel (so the inner loops vectorise); each computes exactly
+/// what [`Eps::pair_eps2`] computes.
+trait PairEps: Copy + Send + Sync {
+    fn eps2(self, za: f32, zb: f32) -> f32;
+}
+
+#[derive(Clone, Copy)]
+struct FixedEps2(f32);
+
+impl PairEps for FixedEps2 {
+    #[inline(always)]
+    fn eps2(self, _: f32, _: f32) -> f32 {
+        self.0
+    }
+}
+
+#[derive(Clone, Copy)]
+struct AdaptiveEps {
+    min_m: f32,
+    slope: f32,
+}
+
+impl PairEps for AdaptiveEps {
+    #[inline(always)]
+    fn eps2(self, za: f32, zb: f32) -> f32 {
+        Eps::RangeAdaptive {
+            min_m: self.min_m,
+            slope: self.slope,
+        }
+        .pair_eps2(za, zb)
+    }
+}
+
 /// The selection laid out on its bounding rectangle: coordinates (NaN where not selected, so no
-/// distance test passes there) and the selection index of each pixel.
+/// distance test passes there), core flags and the selection index of each pixel.
 struct Patch {
     x0: u32,
     y0: u32,
@@ -389,44 +444,145 @@ impl Patch {
         patch
     }
 
-    /// Column range and row range of the window of selected point `k`, clipped to the patch.
-    fn window(&self, intrinsics: &Intrinsics, eps: &Eps, k: usize) -> (usize, usize, usize, usize) {
+    /// Coordinates of selected point `k` and its local pixel index.
+    #[inline(always)]
+    fn point(&self, k: usize) -> ((f32, f32, f32), usize) {
         let (lu, lv) = self.at[k];
         let l = lu as usize + lv as usize * self.w;
-        let z = self.zs[l];
+        ((self.xs[l], self.ys[l], self.zs[l]), l)
+    }
+
+    /// Columns `c0..=c1` and rows `r0..=r1` of the window of selected point `k`, clipped to the
+    /// patch, as `[c0, c1, r0, r1]`.
+    fn window(&self, intrinsics: &Intrinsics, eps: &Eps, k: usize) -> [usize; 4] {
+        let (lu, lv) = self.at[k];
+        let z = self.point(k).0.2;
         match window_radius(intrinsics, lu + self.x0, lv + self.y0, z, eps.reach(z)) {
-            Some((ru, rv)) => (
+            Some((ru, rv)) => [
                 (lu as usize).saturating_sub(ru as usize),
                 (lu as usize).saturating_add(ru as usize).min(self.w - 1),
                 (lv as usize).saturating_sub(rv as usize),
                 (lv as usize).saturating_add(rv as usize).min(self.h - 1),
-            ),
-            None => (0, self.w - 1, 0, self.h - 1),
+            ],
+            None => [0, self.w - 1, 0, self.h - 1],
         }
     }
 
-    /// Neighbours of point `k` (coordinates `p`) among columns `c0..=c1` of row `row`.
+    /// Number of neighbours of `p` among local pixels `s..s + len`.
     #[inline(always)]
-    fn count_row(&self, eps: &Eps, p: (f32, f32, f32), row: usize, c0: usize, c1: usize) -> usize {
-        let s = row * self.w;
-        let (xs, ys, zs) = (
-            &self.xs[s + c0..=s + c1],
-            &self.ys[s + c0..=s + c1],
-            &self.zs[s + c0..=s + c1],
-        );
+    fn count_run<E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize, len: usize) -> usize {
+        let (xs, ys, zs) = (&self.xs[s..s + len], &self.ys[s..s + len], &self.zs[s..s + len]);
         let mut n = 0u32;
         for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
             let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
             let d2 = dx * dx + dy * dy + dz * dz;
-            n += u32::from(d2 <= eps.pair_eps2(p.2, z));
+            n += u32::from(d2 <= eps.eps2(p.2, z));
         }
         n as usize
     }
 }
 
+/// Pixels tested together in the cluster pass before the hits are walked.
+const RUN: usize = 32;
+
+fn core_flags<E: PairEps>(patch: &Patch, windows: &[[u32; 4]], eps: E, mu: usize) -> Vec<bool> {
+    // Centre row first, then outwards, stopping once μ is reached.
+    (0..patch.at.len())
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|k| {
+            let [c0, c1, r0, r1] = windows[k].map(|x| x as usize);
+            let (p, _) = patch.point(k);
+            let lv = patch.at[k].1 as usize;
+            let run = |row: usize| patch.count_run(eps, p, row * patch.w + c0, c1 - c0 + 1);
+            let mut count = run(lv);
+            let mut d = 1;
+            while count < mu && (lv >= r0 + d || lv + d <= r1) {
+                if lv >= r0 + d {
+                    count += run(lv - d);
+                }
+                if lv + d <= r1 {
+                    count += run(lv + d);
+                }
+                d += 1;
+            }
+            count >= mu
+        })
+        .collect()
+}
+
+fn link<E: PairEps>(
+    patch: &Patch,
+    windows: &[[u32; 4]],
+    eps: E,
+    is_core: &[bool],
+    sets: &MinRootSets,
+    nearest: &NearestCore,
+) {
+    // Core flags on the patch grid, so that a run can drop non-core pixels in bulk.
+    let mut core_grid = vec![false; patch.w * patch.h];
+    for (k, &c) in is_core.iter().enumerate() {
+        core_grid[patch.point(k).1] = c;
+    }
+    (0..patch.at.len())
+        .into_par_iter()
+        .with_min_len(256)
+        .for_each(|k| {
+            let [c0, c1, _, r1] = windows[k].map(|x| x as usize);
+            let (p, _) = patch.point(k);
+            let (lu, lv) = (patch.at[k].0 as usize, patch.at[k].1 as usize);
+            let core_k = is_core[k];
+            // The root of k's set so far: a core neighbour already there needs no union.
+            let mut root_k = if core_k { sets.find(k as u32) } else { u32::MAX };
+            for row in lv..=r1 {
+                let mut col = if row == lv { lu + 1 } else { c0 };
+                while col <= c1 {
+                    let len = (c1 + 1 - col).min(RUN);
+                    let s = row * patch.w + col;
+                    let (xs, ys, zs) = (
+                        &patch.xs[s..s + len],
+                        &patch.ys[s..s + len],
+                        &patch.zs[s..s + len],
+                    );
+                    let cores = &core_grid[s..s + len];
+                    let mut bits = 0u32;
+                    for (i, (((&x, &y), &z), &cj)) in xs.iter().zip(ys).zip(zs).zip(cores).enumerate() {
+                        let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
+                        let d2 = dx * dx + dy * dy + dz * dz;
+                        bits |= u32::from(d2 <= eps.eps2(p.2, z) && (core_k | cj)) << i;
+                    }
+                    while bits != 0 {
+                        let i = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let j = patch.index[s + i];
+                        match (core_k, cores[i]) {
+                            (true, true) => {
+                                if sets.find(j) != root_k {
+                                    sets.union(k as u32, j);
+                                    root_k = sets.find(k as u32);
+                                }
+                            }
+                            (core_k, _) => {
+                                let (dx, dy, dz) = (p.0 - xs[i], p.1 - ys[i], p.2 - zs[i]);
+                                let d2 = dx * dx + dy * dy + dz * dz;
+                                if core_k {
+                                    nearest.offer(j, d2, k as u32);
+                                } else {
+                                    nearest.offer(k as u32, d2, j);
+                                }
+                            }
+                        }
+                    }
+                    col += len;
+                }
+            }
+        });
+}
+
 /// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
 /// holds every possible neighbour. Returns one entry per selected point, in selection order;
-/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`.
+/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`. Both passes run
+/// on rayon's pool; the result does not depend on the thread count.
 ///
 /// ```
 /// use pickcell::geometry::{OrganizedCloud, dbscan::{DbscanParams, Eps, dbscan_organized}};
@@ -475,69 +631,36 @@ pub fn dbscan_organized(
     let k_intr = cloud.intrinsics();
     let eps = params.eps;
     let mu = params.min_points;
-
-    // Pass 1: core flags, centre row first then outwards, stopping once μ is reached.
-    let is_core: Vec<bool> = (0..n)
+    let windows: Vec<[u32; 4]> = (0..n)
         .into_par_iter()
-        .with_min_len(256)
-        .map(|k| {
-            let (c0, c1, r0, r1) = patch.window(k_intr, &eps, k);
-            let (lu, lv) = patch.at[k];
-            let l = lu as usize + lv as usize * patch.w;
-            let p = (patch.xs[l], patch.ys[l], patch.zs[l]);
-            let lv = lv as usize;
-            let mut count = patch.count_row(&eps, p, lv, c0, c1);
-            let mut d = 1;
-            while count < mu && (lv >= r0 + d || lv + d <= r1) {
-                if lv >= r0 + d {
-                    count += patch.count_row(&eps, p, lv - d, c0, c1);
-                }
-                if lv + d <= r1 {
-                    count += patch.count_row(&eps, p, lv + d, c0, c1);
-                }
-                d += 1;
-            }
-            count >= mu
-        })
+        .with_min_len(1024)
+        .map(|k| patch.window(k_intr, &eps, k).map(|x| x as u32))
         .collect();
-
-    // Pass 2: forward half-windows; every neighbour pair is met once, from its lower index
-    // (selection order is pixel order).
-    let mut sets = MinRootSets::new(n);
-    let mut nearest = NearestCore::new(n);
-    for k in 0..n {
-        let (c0, c1, _, r1) = patch.window(k_intr, &eps, k);
-        let (lu, lv) = patch.at[k];
-        let l = lu as usize + lv as usize * patch.w;
-        let p = (patch.xs[l], patch.ys[l], patch.zs[l]);
-        let core_k = is_core[k];
-        for row in lv as usize..=r1 {
-            let start = if row == lv as usize { lu as usize + 1 } else { c0 };
-            if start > c1 {
-                continue;
-            }
-            let s = row * patch.w;
-            for col in start..=c1 {
-                let j = patch.index[s + col];
-                if j == u32::MAX {
-                    continue;
-                }
-                let core_j = is_core[j as usize];
-                if !(core_k || core_j) {
-                    continue;
-                }
-                let (x, y, z) = (patch.xs[s + col], patch.ys[s + col], patch.zs[s + col]);
-                let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
-                let d2 = dx * dx + dy * dy + dz * dz;
-                if d2 <= eps.pair_eps2(p.2, z) {
-                    match (core_k, core_j) {
-                        (true, true) => sets.union(k as u32, j),
-                        (true, false) => nearest.offer(j, d2, k as u32),
-                        _ => nearest.offer(k as u32, d2, j),
-                    }
-                }
-            }
-        }
+    let is_core = match eps {
+        Eps::Fixed { eps_m } => core_flags(&patch, &windows, FixedEps2(eps_m * eps_m), mu),
+        Eps::RangeAdaptive { min_m, slope } => core_flags(&patch, &windows, AdaptiveEps { min_m, slope }, mu),
+    };
+    // Forward half-windows: every neighbour pair is met once, from its lower index (selection
+    // order is pixel order).
+    let sets = MinRootSets::new(n);
+    let nearest = NearestCore::new(n);
+    match eps {
+        Eps::Fixed { eps_m } => link(
+            &patch,
+            &windows,
+            FixedEps2(eps_m * eps_m),
+            &is_core,
+            &sets,
+            &nearest,
+        ),
+        Eps::RangeAdaptive { min_m, slope } => link(
+            &patch,
+            &windows,
+            AdaptiveEps { min_m, slope },
+            &is_core,
+            &sets,
+            &nearest,
+        ),
     }
     Ok(finish(is_core, sets, nearest))
 }

@@ -16,12 +16,16 @@
 
 pub mod cloud;
 pub mod dbscan;
+pub mod localize;
 pub mod obb;
 pub mod plane;
 pub mod voxel;
 
 pub use cloud::{OrganizedCloud, Selection};
 pub use dbscan::{Dbscan, DbscanParams, Eps, dbscan_brute_force, dbscan_organized};
+pub use localize::{
+    BoxFit, InstanceLocalization, LocalizeParams, localize_frame, localize_instance, localize_instances,
+};
 pub use obb::Obb;
 pub use plane::{Plane, PlaneFit, RansacParams, segment_plane};
 pub use voxel::voxel_down_sample;

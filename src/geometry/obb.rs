@@ -17,6 +17,12 @@
 //! any convention must jump, and the box itself stays the same.
 
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vector3};
+use rayon::prelude::*;
+
+/// Most refinement rounds of [`Obb::min_volume`].
+const MAX_ROUNDS: usize = 6;
+/// A round must shrink the volume by at least this fraction to be taken (and to go on).
+const MIN_GAIN: f64 = 1e-6;
 
 /// An oriented box in the points' frame: `center + rotation · (s ⊙ extents / 2)` for
 /// `s ∈ [-1, 1]³`.
@@ -29,6 +35,9 @@ pub struct Obb {
     /// Full edge lengths along the axes, metres, `extents.x >= extents.y >= extents.z`.
     pub extents: Vector3<f32>,
 }
+
+/// A candidate box: axes (columns), centre, extents along the axes, volume.
+type BoxFit = (Matrix3<f64>, Vector3<f64>, Vector3<f64>, f64);
 
 /// Axes (columns, orthonormal) and the box they give on `points`: (centre, extents, volume).
 fn fit_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
@@ -158,34 +167,40 @@ impl Obb {
     pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
         let mut axes = pca_axes(points)?;
         let (mut center, mut ext, mut volume) = fit_to_axes(points, &axes);
-        let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
-        for _round in 0..8 {
-            // Every axis of this round's frame is kept in turn; the best of the three wins.
+        for _round in 0..MAX_ROUNDS {
+            // Every axis of this round's frame is kept in turn (in parallel); the best of the
+            // three wins, the lowest `keep` on a tie.
             let base = axes;
-            let mut best: Option<(Matrix3<f64>, Vector3<f64>, Vector3<f64>, f64)> = None;
-            for keep in 0..3 {
-                let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
-                let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
-                plane.clear();
-                plane.extend(points.iter().map(|p| {
-                    let q = p.coords.cast::<f64>();
-                    Point2::new(q.dot(&ua), q.dot(&ub))
-                }));
-                let Some((d, _)) = min_area_rectangle(&plane) else {
-                    continue;
-                };
-                let new_a = (ua * d.x + ub * d.y).normalize();
-                let new_b = base.column(keep).cross(&new_a);
-                let mut cand = base;
-                cand.set_column(a, &new_a);
-                cand.set_column(b, &new_b);
-                let (c, e, v) = fit_to_axes(points, &cand);
-                if best.as_ref().is_none_or(|b| v < b.3) {
-                    best = Some((cand, c, e, v));
+            let candidates: Vec<Option<BoxFit>> = (0..3)
+                .into_par_iter()
+                .map(|keep| {
+                    let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
+                    let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
+                    let plane: Vec<Point2<f64>> = points
+                        .iter()
+                        .map(|p| {
+                            let q = p.coords.cast::<f64>();
+                            Point2::new(q.dot(&ua), q.dot(&ub))
+                        })
+                        .collect();
+                    let (d, _) = min_area_rectangle(&plane)?;
+                    let new_a = (ua * d.x + ub * d.y).normalize();
+                    let new_b = base.column(keep).cross(&new_a);
+                    let mut cand = base;
+                    cand.set_column(a, &new_a);
+                    cand.set_column(b, &new_b);
+                    let (c, e, v) = fit_to_axes(points, &cand);
+                    Some((cand, c, e, v))
+                })
+                .collect();
+            let mut best: Option<BoxFit> = None;
+            for cand in candidates.into_iter().flatten() {
+                if best.as_ref().is_none_or(|b| cand.3 < b.3) {
+                    best = Some(cand);
                 }
             }
             match best {
-                Some((cand, c, e, v)) if v < volume * (1.0 - 1e-9) => {
+                Some((cand, c, e, v)) if v < volume * (1.0 - MIN_GAIN) => {
                     (axes, center, ext, volume) = (cand, c, e, v)
                 }
                 _ => break,
@@ -306,7 +321,7 @@ mod tests {
                 unit(rng) * 2.0 - 1.0,
                 unit(rng) * 2.0 - 1.0,
             );
-            s[face / 2] = if face % 2 == 0 { -1.0 } else { 1.0 };
+            s[face / 2] = if face.is_multiple_of(2) { -1.0 } else { 1.0 };
             pts.push(center + rot * s.component_mul(&(ext * 0.5)));
         }
         (pts, truth)
