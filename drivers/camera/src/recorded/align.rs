@@ -19,7 +19,7 @@
 //! Footprints wider or taller than [`MAX_FOOTPRINT_PX`] colour pixels (a point almost at the
 //! colour camera) and points behind the colour camera are dropped.
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 use crate::{DepthImage, Intrinsics};
 
@@ -92,6 +92,13 @@ pub fn align_depth_to_color(
     let ys: Vec<f64> = (0..=dh)
         .map(|j| (j as f64 - 0.5 - depth_intr.cy) / depth_intr.fy)
         .collect();
+    let xc: Vec<f64> = (0..dw)
+        .map(|i| (i as f64 - depth_intr.cx) / depth_intr.fx)
+        .collect();
+    let yc: Vec<f64> = (0..dh)
+        .map(|j| (j as f64 - depth_intr.cy) / depth_intr.fy)
+        .collect();
+    let (r20, r21, r22) = (r[(2, 0)], r[(2, 1)], r[(2, 2)]);
     let (fx, fy, cx, cy) = (color_intr.fx, color_intr.fy, color_intr.cx, color_intr.cy);
     let project = |ray: Vector3<f64>, z: f64| -> Option<(f64, f64, f64)> {
         let p = ray * z + t;
@@ -112,13 +119,8 @@ pub fn align_depth_to_color(
             let (Some((x0, y0, _)), Some((x1, y1, _))) = (project(ray0, z), project(ray1, z)) else {
                 continue;
             };
-            // Depth of the pixel centre in the colour camera.
-            let centre = Point3::new(
-                (u as f64 - depth_intr.cx) / depth_intr.fx * z,
-                (v as f64 - depth_intr.cy) / depth_intr.fy * z,
-                z,
-            );
-            let zc = color_from_depth.transform_point(&centre).z;
+            // Depth of the pixel centre in the colour camera: the z row of R (x, y, 1) z + t.
+            let zc = z * (r20 * xc[u] + r21 * yc[v] + r22) + t.z;
             if zc.is_nan() || zc <= 0.0 {
                 continue;
             }
