@@ -6,9 +6,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
-use pickcell_camera::recorded::{ManualClock, SceneCameraJson, ScenesCamera, ScenesConfig};
+use nalgebra::{Isometry3, Vector3};
+use pickcell_camera::recorded::{
+    ManualClock, SceneCameraJson, ScenesCamera, ScenesConfig, TransformJson, align_depth_to_color,
+};
 use pickcell_camera::shared_data::shared_path;
 use pickcell_camera::{Camera, CameraError};
+use pickcell_camera::{DepthImage, Intrinsics};
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -407,4 +411,80 @@ fn scenes_config_is_strict() {
     assert!(serde_json::from_str::<ScenesConfig>(r#"{"path": "s", "loop": true}"#).is_err());
     let bad = config(Path::new("anywhere"), Some(-2.0), false);
     assert!(matches!(ScenesCamera::open(&bad), Err(CameraError::Config(_))));
+}
+
+#[test]
+fn unaligned_scene_with_extrinsics_is_aligned_on_read() {
+    let root = temp_dir("unaligned");
+    write_scene(&root, 500);
+    let depth_intr = Intrinsics {
+        width: 4,
+        height: 3,
+        fx: 3.0,
+        fy: 3.0,
+        cx: 1.5,
+        cy: 1.0,
+    };
+    let tf = TransformJson {
+        t: [0.01, 0.0, 0.002],
+        q: [0.0, 0.0087265, 0.0, 0.9999619],
+    };
+    let mut json: serde_json::Value = serde_json::from_str(&camera_json(W, H, "5.0", false)).expect("json");
+    json["depth_intrinsics"] = serde_json::to_value(depth_intr).expect("to json");
+    json["color_from_depth"] = serde_json::to_value(tf).expect("to json");
+    std::fs::write(root.join("camera.json"), json.to_string()).expect("write");
+    let raw: Vec<u16> = (0..12).map(|i| 800 + 10 * i).collect();
+    let bytes: Vec<u8> = raw.iter().flat_map(|d| d.to_be_bytes()).collect();
+    write_png(
+        &root.join("depth.png"),
+        4,
+        3,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &bytes,
+        None,
+    );
+    let frame = open(&root).expect("opens").capture().expect("frame");
+    frame.validate().expect("valid");
+    let color_intr = frame.intrinsics;
+    let depth = DepthImage {
+        width: 4,
+        height: 3,
+        data: raw,
+        scale_m: 0.001,
+    };
+    let iso = tf.isometry().expect("tf");
+    assert!((iso.translation.vector - Vector3::new(0.01, 0.0, 0.002)).norm() < 1e-12);
+    let expected = align_depth_to_color(&depth, &depth_intr, &color_intr, &iso).expect("aligns");
+    assert_eq!(frame.depth, expected);
+    assert_ne!(
+        expected,
+        align_depth_to_color(&depth, &depth_intr, &color_intr, &Isometry3::identity()).expect("aligns"),
+        "the extrinsics matter"
+    );
+
+    // A depth image of the colour size no longer fits the depth intrinsics.
+    write_png(
+        &root.join("depth.png"),
+        W,
+        H,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &depth16(W, H, 9),
+        None,
+    );
+    assert_names(
+        &open(&root).expect_err("refused"),
+        &root.join("depth.png"),
+        &["6x4", "4x3"],
+    );
+
+    json["color_from_depth"]["q"] = serde_json::json!([0.0, 0.0, 0.0, 3.0]);
+    std::fs::write(root.join("camera.json"), json.to_string()).expect("write");
+    assert_names(
+        &open(&root).expect_err("refused"),
+        &root.join("camera.json"),
+        &["color_from_depth", "quaternion"],
+    );
+    let _ = std::fs::remove_dir_all(&root);
 }

@@ -25,12 +25,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::align::align_depth_to_color;
 use super::pace::{Clock, Pace, Pacer, SystemClock};
 use super::rosbag::{BagReader, Connection, MessageRef, ros_time};
+use super::scenes::TransformJson;
 use super::{depth_is_empty, format_error};
 use crate::{Camera, CameraError, CameraStats, ColorImage, DepthImage, Frame, Intrinsics};
 
@@ -211,18 +212,7 @@ fn parse_transform(data: &[u8]) -> Result<([f64; 3], [f64; 4]), String> {
 
 /// A tf as an isometry, checking that it is finite and the quaternion has unit length.
 fn isometry(t: [f64; 3], q: [f64; 4]) -> Result<Isometry3<f64>, String> {
-    if t.iter().chain(q.iter()).any(|v| !v.is_finite()) {
-        return Err(format!("transform t={t:?} q={q:?} is not finite"));
-    }
-    let quat = Quaternion::new(q[3], q[0], q[1], q[2]);
-    let norm = quat.norm();
-    if (norm - 1.0).abs() > 1e-3 {
-        return Err(format!("rotation quaternion {q:?} has length {norm}, expected 1"));
-    }
-    Ok(Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_quaternion(quat),
-    ))
+    TransformJson { t, q }.isometry()
 }
 
 const DEPTH_ENCODINGS: [&str; 3] = ["mono16", "16UC1", "z16"];

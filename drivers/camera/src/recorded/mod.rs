@@ -22,7 +22,7 @@ pub mod scenes;
 pub use align::align_depth_to_color;
 pub use bag::{BagCamera, BagConfig, RealSenseBag};
 pub use pace::{Clock, ManualClock, Pace, Pacer, SystemClock};
-pub use scenes::{SceneCameraJson, ScenesCamera, ScenesConfig};
+pub use scenes::{SceneCameraJson, ScenesCamera, ScenesConfig, TransformJson};
 
 use std::path::Path;
 

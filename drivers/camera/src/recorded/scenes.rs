@@ -1,6 +1,10 @@
 //! Scene folders played as a camera: one folder (`color.png`, `depth.png`, `camera.json`,
 //! optional `instance_label.png`) is one frame.
 //!
+//! `depth.png` is normally registered to `color.png` (`depth_aligned_to_color: true`). A scene
+//! whose depth is not may give `depth_intrinsics` and `color_from_depth` ([`TransformJson`])
+//! in `camera.json`, and its depth is aligned like a RealSense bag's; without them it is refused.
+//!
 //! The configured path is one scene folder (it holds `camera.json`) or a folder of scene
 //! folders, searched a few levels deep; scenes play in sorted path order. Every scene is
 //! checked when the camera is opened (camera.json, PNG headers and sizes); the pixels are
@@ -12,8 +16,10 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
+use super::align::align_depth_to_color;
 use super::pace::{Clock, Pace, Pacer, SystemClock};
 use super::png_io::{png_header, read_color_png, read_depth_png};
 use super::{depth_is_empty, format_error, io_error};
@@ -54,12 +60,49 @@ pub struct SceneCameraJson {
     pub cy: f64,
     /// Metres per unit of `depth.png`.
     pub depth_scale_m: f64,
-    /// Whether `depth.png` is registered to `color.png` (must be true: scenes carry no
-    /// depth-to-colour extrinsics to align with).
+    /// Whether `depth.png` is registered to `color.png`. When false, `depth_intrinsics` and
+    /// `color_from_depth` must be given and the depth is aligned when the frame is read.
     pub depth_aligned_to_color: bool,
+    /// Intrinsics of the depth camera, for a depth image not aligned to colour.
+    #[serde(default)]
+    pub depth_intrinsics: Option<Intrinsics>,
+    /// Extrinsics from the depth to the colour camera, for a depth image not aligned to colour.
+    #[serde(default)]
+    pub color_from_depth: Option<TransformJson>,
     /// All other keys.
     #[serde(flatten)]
     pub metadata: serde_json::Map<String, serde_json::Value>,
+}
+
+/// A rigid transform in JSON: translation in metres and unit quaternion `[x, y, z, w]` (the
+/// order of ROS and of `bag_info.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransformJson {
+    /// Translation, metres.
+    pub t: [f64; 3],
+    /// Rotation quaternion `[x, y, z, w]`.
+    pub q: [f64; 4],
+}
+
+impl TransformJson {
+    /// The transform as an isometry; fails on non-finite numbers or a quaternion whose length
+    /// is not 1 (within 1e-3).
+    pub fn isometry(&self) -> Result<Isometry3<f64>, String> {
+        let (t, q) = (self.t, self.q);
+        if t.iter().chain(q.iter()).any(|v| !v.is_finite()) {
+            return Err(format!("transform t={t:?} q={q:?} is not finite"));
+        }
+        let quat = Quaternion::new(q[3], q[0], q[1], q[2]);
+        let norm = quat.norm();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(format!("rotation quaternion {q:?} has length {norm}, expected 1"));
+        }
+        Ok(Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            UnitQuaternion::from_quaternion(quat),
+        ))
+    }
 }
 
 impl SceneCameraJson {
@@ -82,6 +125,8 @@ struct Scene {
     dir: PathBuf,
     intrinsics: Intrinsics,
     depth_scale_m: f32,
+    /// Depth intrinsics and `color_from_depth` when the depth must be aligned first.
+    unaligned: Option<(Intrinsics, Isometry3<f64>)>,
 }
 
 impl Scene {
@@ -103,13 +148,26 @@ impl Scene {
                 ),
             ));
         }
-        if !cam.depth_aligned_to_color {
-            return Err(format_error(
-                &json_path,
-                "depth_aligned_to_color is false, and scene folders carry no depth intrinsics or \
-                 depth-to-colour extrinsics to align with",
-            ));
-        }
+        let unaligned = if cam.depth_aligned_to_color {
+            None
+        } else {
+            let (Some(depth_intr), Some(tf)) = (cam.depth_intrinsics, cam.color_from_depth) else {
+                return Err(format_error(
+                    &json_path,
+                    "depth_aligned_to_color is false but the keys depth_intrinsics and color_from_depth \
+                     (needed to align the depth to colour) are not both given",
+                ));
+            };
+            depth_intr
+                .validate()
+                .map_err(|e| format_error(&json_path, format!("depth_intrinsics: {e}")))?;
+            let color_from_depth = tf
+                .isometry()
+                .map_err(|e| format_error(&json_path, format!("color_from_depth: {e}")))?;
+            Some((depth_intr, color_from_depth))
+        };
+        let (w, h) = (cam.width, cam.height);
+        let (depth_w, depth_h) = unaligned.map(|(d, _)| (d.width, d.height)).unwrap_or((w, h));
         let (w, h) = (cam.width, cam.height);
         let color_path = dir.join("color.png");
         let (cw, ch, _, _) = png_header(&color_path)?;
@@ -121,10 +179,10 @@ impl Scene {
         }
         let depth_path = dir.join("depth.png");
         let (dw, dh, dtype, dbits) = png_header(&depth_path)?;
-        if (dw, dh) != (w, h) {
+        if (dw, dh) != (depth_w, depth_h) {
             return Err(format_error(
                 &depth_path,
-                format!("image is {dw}x{dh} but camera.json says {w}x{h}"),
+                format!("image is {dw}x{dh} but camera.json says {depth_w}x{depth_h}"),
             ));
         }
         if dtype != png::ColorType::Grayscale || dbits != png::BitDepth::Sixteen {
@@ -147,14 +205,22 @@ impl Scene {
             dir: dir.to_path_buf(),
             intrinsics,
             depth_scale_m: scale,
+            unaligned,
         })
     }
 
     /// Decodes the scene's pixels into a frame.
     fn load(&self, seq: u64, device_time: Duration) -> Result<Frame, String> {
         let color = read_color_png(&self.dir.join("color.png")).map_err(|e| e.to_string())?;
-        let depth =
-            read_depth_png(&self.dir.join("depth.png"), self.depth_scale_m).map_err(|e| e.to_string())?;
+        let depth_path = self.dir.join("depth.png");
+        let mut depth = read_depth_png(&depth_path, self.depth_scale_m).map_err(|e| e.to_string())?;
+        if let Some((depth_intr, color_from_depth)) = &self.unaligned {
+            if depth_is_empty(&depth.data) {
+                return Err(format!("{}: depth is zero everywhere", depth_path.display()));
+            }
+            depth = align_depth_to_color(&depth, depth_intr, &self.intrinsics, color_from_depth)
+                .map_err(|e| format!("{}: {e}", depth_path.display()))?;
+        }
         let frame = Frame {
             seq,
             device_time,
