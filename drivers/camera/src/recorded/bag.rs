@@ -580,11 +580,15 @@ impl RealSenseBag {
     }
 
     fn pixels(&mut self, im: &ImageRef, topic: &str) -> Result<Vec<u8>, CameraError> {
-        let data = self.reader.message(&im.msg)?;
         let m = &im.meta;
-        data.get(m.data_offset..m.data_offset + m.data_len)
-            .map(|d| d.to_vec())
-            .ok_or_else(|| format_error(self.reader.path(), format!("topic {topic}: image data cut off")))
+        let data = self.reader.message(&im.msg)?;
+        if let Some(d) = data.get(m.data_offset..m.data_offset + m.data_len) {
+            return Ok(d.to_vec());
+        }
+        Err(format_error(
+            self.reader.path(),
+            format!("topic {topic}: image data cut off"),
+        ))
     }
 
     /// Depth image `i` as recorded (in the depth camera, not aligned).
@@ -630,11 +634,8 @@ impl RealSenseBag {
         let bytes = self.pixels(&im, &topic)?;
         let m = &im.meta;
         let enc = m.encoding.to_ascii_lowercase();
-        let bpp = if enc.ends_with('a') || enc.starts_with("rgba") || enc.starts_with("bgra") {
-            4
-        } else {
-            3
-        };
+        // The encoding was checked when the bag was opened.
+        let bpp = bytes_per_pixel(&enc, false).unwrap_or(3);
         let swap = enc.starts_with("bgr");
         let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
         let mut data = Vec::with_capacity(w * h * 3);

@@ -297,18 +297,24 @@ impl BagReader {
         &self.messages
     }
 
-    /// The data of one message.
-    pub fn message(&mut self, m: &MessageRef) -> Result<Vec<u8>, CameraError> {
+    /// The data of one message (borrowed from the chunk cache).
+    pub fn message(&mut self, m: &MessageRef) -> Result<&[u8], CameraError> {
+        let fits = self.chunks.get(m.chunk).is_some_and(|c| {
+            m.offset
+                .checked_add(m.len)
+                .is_some_and(|end| end <= c.uncompressed_len as usize)
+        });
+        if !fits {
+            return Err(format_error(
+                &self.path,
+                format!(
+                    "message at chunk {} byte {} ({} bytes) is not inside a chunk",
+                    m.chunk, m.offset, m.len
+                ),
+            ));
+        }
         let chunk = self.chunk(m.chunk)?;
-        chunk
-            .get(m.offset..m.offset + m.len)
-            .map(|d| d.to_vec())
-            .ok_or_else(|| {
-                format_error(
-                    &self.path,
-                    format!("message at chunk byte {} runs past its chunk", m.offset),
-                )
-            })
+        Ok(&chunk[m.offset..m.offset + m.len])
     }
 
     fn chunk(&mut self, index: usize) -> Result<&[u8], CameraError> {
