@@ -248,3 +248,32 @@ fn bag_camera_loops_with_increasing_device_time() {
         );
     }
 }
+
+#[test]
+fn intrinsics_json_agrees() {
+    let Some(dir) = bag_dir() else { return };
+    let bag = RealSenseBag::open(&bag_path(&dir)).expect("bag opens");
+    let text = std::fs::read_to_string(dir.join("extracted/intrinsics.json")).expect("intrinsics.json");
+    let j: Value = serde_json::from_str(&text).expect("JSON");
+    for (key, intr) in [
+        ("depth", bag.depth_intrinsics()),
+        ("color", bag.color_intrinsics()),
+    ] {
+        for (name, got) in [("fx", intr.fx), ("fy", intr.fy), ("cx", intr.cx), ("cy", intr.cy)] {
+            assert!(same(got, f64_at(&j, &[key, name])), "{key}.{name}");
+        }
+        assert_eq!(f64::from(intr.width), f64_at(&j, &[key, "width"]));
+    }
+    assert!(same(
+        f64::from(bag.depth_scale_m()),
+        f64_at(&j, &["depth_png_scale_m_per_unit"])
+    ));
+    assert_eq!(j["depth_aligned_to_color"], Value::Bool(false));
+    // The file calls the Color_0 tf "color_to_depth_tf"; the numbers are the tf, which maps
+    // depth-camera points into the colour camera (see the edge test in recorded_align.rs).
+    let t = bag.color_from_depth().translation.vector;
+    for (k, got) in [t.x, t.y, t.z].iter().enumerate() {
+        let want = j["color_to_depth_tf"]["t"][k].as_f64().expect("t");
+        assert!(same(*got, want), "t[{k}]");
+    }
+}

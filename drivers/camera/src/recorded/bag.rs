@@ -727,6 +727,13 @@ struct Cursor {
 }
 
 /// A RealSense `.bag` played as an RGB-D camera (see the module docs).
+///
+/// Frame `k` is depth image `k` (file order) aligned to the colour image nearest to it in
+/// header time. `device_time` is the depth image's header stamp (the device clock); a looping
+/// stream adds one recording length (plus one mean frame gap) a loop, so it never goes back.
+/// [`Pace::Recorded`] keeps the gaps between the depth stamps. `source` is `<bag>#<k>`.
+/// An image that cannot be used (depth zero everywhere, nothing landing in the colour image)
+/// is returned as [`CameraError::BadFrame`] and counted in [`CameraStats::skipped`].
 #[derive(Debug)]
 pub struct BagCamera {
     // Held while one frame is read and aligned (file reads and the chunk cache need it).
