@@ -526,3 +526,40 @@ fn bag_config_is_strict() {
     };
     assert!(matches!(BagCamera::open(&config), Err(CameraError::Config(_))));
 }
+
+#[test]
+fn corrupt_record_headers_are_named() {
+    let (bytes, _) = BagSpec::valid("none").bytes();
+    // The bag header record starts right after the 13-byte magic; its first field is "op=\x03".
+    let magic = b"#ROSBAG V2.0\n".len();
+    let find = |needle: &[u8]| {
+        bytes
+            .windows(needle.len())
+            .position(|w| w == needle)
+            .expect("field present")
+    };
+
+    let mut no_eq = bytes.clone();
+    let at = find(b"op=\x03");
+    no_eq[at + 2] = b'#';
+    let path = temp_file("noeq.bag");
+    std::fs::write(&path, &no_eq).expect("write");
+    assert_format(
+        &open_err(&path),
+        &path,
+        &[&format!("record at byte {magic}"), "no '='"],
+    );
+
+    let mut huge = bytes.clone();
+    huge[magic..magic + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    let path = temp_file("huge.bag");
+    std::fs::write(&path, &huge).expect("write");
+    assert_format(&open_err(&path), &path, &["truncated", "runs past the end"]);
+
+    let mut no_op = bytes.clone();
+    let at = find(b"op=\x05");
+    no_op[at..at + 2].copy_from_slice(b"xx");
+    let path = temp_file("noop.bag");
+    std::fs::write(&path, &no_op).expect("write");
+    assert_format(&open_err(&path), &path, &["'op' missing"]);
+}
