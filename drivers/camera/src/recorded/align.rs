@@ -124,7 +124,8 @@ pub fn align_depth_to_color(
             if zc.is_nan() || zc <= 0.0 {
                 continue;
             }
-            let value = (zc / scale).round().clamp(1.0, f64::from(u16::MAX)) as u16;
+            // Round half up (zc > 0); the cast saturates at u16::MAX; 0 would mean no depth.
+            let value = ((zc / scale + 0.5) as u16).max(1);
             let (ax, bx) = (x0.min(x1), x0.max(x1));
             let (ay, by) = (y0.min(y1), y0.max(y1));
             if !(ax.is_finite() && bx.is_finite() && ay.is_finite() && by.is_finite()) {
@@ -138,10 +139,10 @@ pub fn align_depth_to_color(
                 continue;
             }
             // Pixels overlapping [a, b] with positive area: first floor(a + 0.5), last ceil(b + 0.5) - 1.
-            let px0 = (ax + 0.5 + COVER_EPS_PX).floor() as i64;
-            let px1 = (bx + 0.5 - COVER_EPS_PX).ceil() as i64 - 1;
-            let py0 = (ay + 0.5 + COVER_EPS_PX).floor() as i64;
-            let py1 = (by + 0.5 - COVER_EPS_PX).ceil() as i64 - 1;
+            let px0 = floor_i64(ax + 0.5 + COVER_EPS_PX);
+            let px1 = ceil_i64(bx + 0.5 - COVER_EPS_PX) - 1;
+            let py0 = floor_i64(ay + 0.5 + COVER_EPS_PX);
+            let py1 = ceil_i64(by + 0.5 - COVER_EPS_PX) - 1;
             if px1 - px0 >= MAX_FOOTPRINT_PX || py1 - py0 >= MAX_FOOTPRINT_PX {
                 continue;
             }
@@ -164,4 +165,43 @@ pub fn align_depth_to_color(
         data: out,
         scale_m: depth.scale_m,
     })
+}
+
+/// `x.floor()` as an integer, for finite `x` well inside the i64 range (the caller bounds it);
+/// without the libm call that `f64::floor` is on targets without SSE4.1.
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x { i - 1 } else { i }
+}
+
+/// `x.ceil()` as an integer, under the same terms as [`floor_i64`].
+fn ceil_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) < x { i + 1 } else { i }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn integer_floor_and_ceil_match_the_float_ones() {
+        for x in [
+            -3.5,
+            -3.0,
+            -2.999,
+            -0.5,
+            -0.0,
+            0.0,
+            0.25,
+            1.0,
+            1.5,
+            639.999_999,
+            640.0,
+            1e6 + 0.5,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "floor {x}");
+            assert_eq!(ceil_i64(x), x.ceil() as i64, "ceil {x}");
+        }
+    }
 }
