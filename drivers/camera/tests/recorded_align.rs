@@ -132,6 +132,25 @@ fn tilted_plane_matches_the_plane_seen_from_the_colour_camera() {
         }
     }
     assert_eq!(holes, 0, "colour pixels inside the depth view left without depth");
+
+    // The test can tell the extrinsic's direction: with the inverse most pixels are off.
+    let wrong = align_depth_to_color(&depth, &di, &ci, &depth_from_color).expect("aligns");
+    let (mut off, mut valid) = (0usize, 0usize);
+    for v in 0..ci.height as usize {
+        for u in 0..ci.width as usize {
+            let got = wrong.data[v * ci.width as usize + u];
+            let Some(z_true) = plane_depth(&n_c, d_c, &ray(&ci, u as f64, v as f64)) else {
+                continue;
+            };
+            if got != 0 {
+                valid += 1;
+                if (f64::from(got) - z_true / f64::from(SCALE_M)).abs() > tol_units {
+                    off += 1;
+                }
+            }
+        }
+    }
+    assert!(off * 2 > valid, "inverse tf: only {off} of {valid} pixels off");
     assert!(checked > 250_000, "only {checked} colour pixels have depth");
     assert!(worst > 0.0, "errors are measured");
 }

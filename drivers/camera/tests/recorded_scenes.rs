@@ -252,6 +252,19 @@ fn rgba_palette_and_grey_colour_are_converted() {
     let frame = open(&root).expect("opens").capture().expect("grey frame");
     let expect: Vec<u8> = grey.iter().flat_map(|&g| [g, g, g]).collect();
     assert_eq!(frame.color.data, expect);
+
+    let rgb16: Vec<u8> = pixels.iter().flat_map(|&c| [c, 0x5a]).collect();
+    write_png(
+        &root.join("color.png"),
+        W,
+        H,
+        png::ColorType::Rgb,
+        png::BitDepth::Sixteen,
+        &rgb16,
+        None,
+    );
+    let frame = open(&root).expect("opens").capture().expect("16-bit frame");
+    assert_eq!(frame.color.data, pixels, "16-bit channels keep their high byte");
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -487,4 +500,33 @@ fn unaligned_scene_with_extrinsics_is_aligned_on_read() {
         &["color_from_depth", "quaternion"],
     );
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The shape the daemon's config will use: a tagged enum over the backends' configs.
+#[derive(Debug, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum CameraConfig {
+    Scenes(ScenesConfig),
+    Bag(pickcell_camera::recorded::BagConfig),
+}
+
+#[test]
+fn configs_work_inside_a_kind_tagged_enum() {
+    use pickcell_camera::recorded::Pace;
+    let scenes: CameraConfig = serde_json::from_str(
+        r#"{"kind": "scenes", "path": "data/rgbd/tabletop-realsense", "fps": 5, "looping": true}"#,
+    )
+    .expect("scenes config");
+    match scenes {
+        CameraConfig::Scenes(c) => assert_eq!((c.fps, c.looping), (Some(5.0), true)),
+        other => panic!("{other:?}"),
+    }
+    let bag: CameraConfig =
+        serde_json::from_str(r#"{"kind": "bag", "path": "x.bag", "pace": {"fps": 15}}"#).expect("bag config");
+    match bag {
+        CameraConfig::Bag(c) => assert_eq!((c.pace, c.looping), (Pace::Fps(15.0), false)),
+        other => panic!("{other:?}"),
+    }
+    let typo = serde_json::from_str::<CameraConfig>(r#"{"kind": "bag", "path": "x.bag", "pase": "max"}"#);
+    assert!(typo.is_err(), "unknown keys are refused inside the enum too");
 }

@@ -11,6 +11,17 @@
 //! and never sleep. The modules below are the parts: [`rosbag`] reads bag records and chunks,
 //! [`bag`] decodes the RealSense topics, [`align`] is the pure alignment maths, [`pace`] the
 //! playback schedule, [`scenes`] the scene folders, and `png_io` reads the PNG files.
+//!
+//! The configs ([`ScenesConfig`], [`BagConfig`]) refuse unknown keys and fit a `kind`-tagged
+//! enum, as in this TOML:
+//!
+//! ```toml
+//! [camera]
+//! kind = "bag"                       # ScenesConfig: kind = "scenes", path, fps, looping
+//! path = "data/rgbd/d435-office-bag/single_depth_color_640x480.bag"
+//! pace = "recorded"                  # or "max", or { fps = 15.0 }
+//! looping = true
+//! ```
 
 pub mod align;
 pub mod bag;
