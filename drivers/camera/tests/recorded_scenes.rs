@@ -6,9 +6,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
-use pickcell_camera::recorded::{ManualClock, SceneCameraJson, ScenesCamera, ScenesConfig};
+use nalgebra::{Isometry3, Vector3};
+use pickcell_camera::recorded::{
+    ManualClock, SceneCameraJson, ScenesCamera, ScenesConfig, TransformJson, align_depth_to_color,
+};
 use pickcell_camera::shared_data::shared_path;
 use pickcell_camera::{Camera, CameraError};
+use pickcell_camera::{DepthImage, Intrinsics};
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -248,6 +252,19 @@ fn rgba_palette_and_grey_colour_are_converted() {
     let frame = open(&root).expect("opens").capture().expect("grey frame");
     let expect: Vec<u8> = grey.iter().flat_map(|&g| [g, g, g]).collect();
     assert_eq!(frame.color.data, expect);
+
+    let rgb16: Vec<u8> = pixels.iter().flat_map(|&c| [c, 0x5a]).collect();
+    write_png(
+        &root.join("color.png"),
+        W,
+        H,
+        png::ColorType::Rgb,
+        png::BitDepth::Sixteen,
+        &rgb16,
+        None,
+    );
+    let frame = open(&root).expect("opens").capture().expect("16-bit frame");
+    assert_eq!(frame.color.data, pixels, "16-bit channels keep their high byte");
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -407,4 +424,109 @@ fn scenes_config_is_strict() {
     assert!(serde_json::from_str::<ScenesConfig>(r#"{"path": "s", "loop": true}"#).is_err());
     let bad = config(Path::new("anywhere"), Some(-2.0), false);
     assert!(matches!(ScenesCamera::open(&bad), Err(CameraError::Config(_))));
+}
+
+#[test]
+fn unaligned_scene_with_extrinsics_is_aligned_on_read() {
+    let root = temp_dir("unaligned");
+    write_scene(&root, 500);
+    let depth_intr = Intrinsics {
+        width: 4,
+        height: 3,
+        fx: 3.0,
+        fy: 3.0,
+        cx: 1.5,
+        cy: 1.0,
+    };
+    let tf = TransformJson {
+        t: [0.01, 0.0, 0.002],
+        q: [0.0, 0.0087265, 0.0, 0.9999619],
+    };
+    let mut json: serde_json::Value = serde_json::from_str(&camera_json(W, H, "5.0", false)).expect("json");
+    json["depth_intrinsics"] = serde_json::to_value(depth_intr).expect("to json");
+    json["color_from_depth"] = serde_json::to_value(tf).expect("to json");
+    std::fs::write(root.join("camera.json"), json.to_string()).expect("write");
+    let raw: Vec<u16> = (0..12).map(|i| 800 + 10 * i).collect();
+    let bytes: Vec<u8> = raw.iter().flat_map(|d| d.to_be_bytes()).collect();
+    write_png(
+        &root.join("depth.png"),
+        4,
+        3,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &bytes,
+        None,
+    );
+    let frame = open(&root).expect("opens").capture().expect("frame");
+    frame.validate().expect("valid");
+    let color_intr = frame.intrinsics;
+    let depth = DepthImage {
+        width: 4,
+        height: 3,
+        data: raw,
+        scale_m: 0.001,
+    };
+    let iso = tf.isometry().expect("tf");
+    assert!((iso.translation.vector - Vector3::new(0.01, 0.0, 0.002)).norm() < 1e-12);
+    let expected = align_depth_to_color(&depth, &depth_intr, &color_intr, &iso).expect("aligns");
+    assert_eq!(frame.depth, expected);
+    assert_ne!(
+        expected,
+        align_depth_to_color(&depth, &depth_intr, &color_intr, &Isometry3::identity()).expect("aligns"),
+        "the extrinsics matter"
+    );
+
+    // A depth image of the colour size no longer fits the depth intrinsics.
+    write_png(
+        &root.join("depth.png"),
+        W,
+        H,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &depth16(W, H, 9),
+        None,
+    );
+    assert_names(
+        &open(&root).expect_err("refused"),
+        &root.join("depth.png"),
+        &["6x4", "4x3"],
+    );
+
+    json["color_from_depth"]["q"] = serde_json::json!([0.0, 0.0, 0.0, 3.0]);
+    std::fs::write(root.join("camera.json"), json.to_string()).expect("write");
+    assert_names(
+        &open(&root).expect_err("refused"),
+        &root.join("camera.json"),
+        &["color_from_depth", "quaternion"],
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The shape the daemon's config will use: a tagged enum over the backends' configs.
+#[derive(Debug, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+enum CameraConfig {
+    Scenes(ScenesConfig),
+    Bag(pickcell_camera::recorded::BagConfig),
+}
+
+#[test]
+fn configs_work_inside_a_kind_tagged_enum() {
+    use pickcell_camera::recorded::Pace;
+    let scenes: CameraConfig = serde_json::from_str(
+        r#"{"kind": "scenes", "path": "data/rgbd/tabletop-realsense", "fps": 5, "looping": true}"#,
+    )
+    .expect("scenes config");
+    match scenes {
+        CameraConfig::Scenes(c) => assert_eq!((c.fps, c.looping), (Some(5.0), true)),
+        other => panic!("{other:?}"),
+    }
+    let bag: CameraConfig =
+        serde_json::from_str(r#"{"kind": "bag", "path": "x.bag", "pace": {"fps": 15}}"#).expect("bag config");
+    match bag {
+        CameraConfig::Bag(c) => assert_eq!((c.pace, c.looping), (Pace::Fps(15.0), false)),
+        other => panic!("{other:?}"),
+    }
+    let typo = serde_json::from_str::<CameraConfig>(r#"{"kind": "bag", "path": "x.bag", "pase": "max"}"#);
+    assert!(typo.is_err(), "unknown keys are refused inside the enum too");
 }

@@ -25,12 +25,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::align::align_depth_to_color;
 use super::pace::{Clock, Pace, Pacer, SystemClock};
 use super::rosbag::{BagReader, Connection, MessageRef, ros_time};
+use super::scenes::TransformJson;
 use super::{depth_is_empty, format_error};
 use crate::{Camera, CameraError, CameraStats, ColorImage, DepthImage, Frame, Intrinsics};
 
@@ -211,18 +212,7 @@ fn parse_transform(data: &[u8]) -> Result<([f64; 3], [f64; 4]), String> {
 
 /// A tf as an isometry, checking that it is finite and the quaternion has unit length.
 fn isometry(t: [f64; 3], q: [f64; 4]) -> Result<Isometry3<f64>, String> {
-    if t.iter().chain(q.iter()).any(|v| !v.is_finite()) {
-        return Err(format!("transform t={t:?} q={q:?} is not finite"));
-    }
-    let quat = Quaternion::new(q[3], q[0], q[1], q[2]);
-    let norm = quat.norm();
-    if (norm - 1.0).abs() > 1e-3 {
-        return Err(format!("rotation quaternion {q:?} has length {norm}, expected 1"));
-    }
-    Ok(Isometry3::from_parts(
-        Translation3::new(t[0], t[1], t[2]),
-        UnitQuaternion::from_quaternion(quat),
-    ))
+    TransformJson { t, q }.isometry()
 }
 
 const DEPTH_ENCODINGS: [&str; 3] = ["mono16", "16UC1", "z16"];
@@ -590,11 +580,15 @@ impl RealSenseBag {
     }
 
     fn pixels(&mut self, im: &ImageRef, topic: &str) -> Result<Vec<u8>, CameraError> {
-        let data = self.reader.message(&im.msg)?;
         let m = &im.meta;
-        data.get(m.data_offset..m.data_offset + m.data_len)
-            .map(|d| d.to_vec())
-            .ok_or_else(|| format_error(self.reader.path(), format!("topic {topic}: image data cut off")))
+        let data = self.reader.message(&im.msg)?;
+        if let Some(d) = data.get(m.data_offset..m.data_offset + m.data_len) {
+            return Ok(d.to_vec());
+        }
+        Err(format_error(
+            self.reader.path(),
+            format!("topic {topic}: image data cut off"),
+        ))
     }
 
     /// Depth image `i` as recorded (in the depth camera, not aligned).
@@ -640,11 +634,8 @@ impl RealSenseBag {
         let bytes = self.pixels(&im, &topic)?;
         let m = &im.meta;
         let enc = m.encoding.to_ascii_lowercase();
-        let bpp = if enc.ends_with('a') || enc.starts_with("rgba") || enc.starts_with("bgra") {
-            4
-        } else {
-            3
-        };
+        // The encoding was checked when the bag was opened.
+        let bpp = bytes_per_pixel(&enc, false).unwrap_or(3);
         let swap = enc.starts_with("bgr");
         let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
         let mut data = Vec::with_capacity(w * h * 3);
@@ -736,6 +727,13 @@ struct Cursor {
 }
 
 /// A RealSense `.bag` played as an RGB-D camera (see the module docs).
+///
+/// Frame `k` is depth image `k` (file order) aligned to the colour image nearest to it in
+/// header time. `device_time` is the depth image's header stamp (the device clock); a looping
+/// stream adds one recording length (plus one mean frame gap) a loop, so it never goes back.
+/// [`Pace::Recorded`] keeps the gaps between the depth stamps. `source` is `<bag>#<k>`.
+/// An image that cannot be used (depth zero everywhere, nothing landing in the colour image)
+/// is returned as [`CameraError::BadFrame`] and counted in [`CameraStats::skipped`].
 #[derive(Debug)]
 pub struct BagCamera {
     // Held while one frame is read and aligned (file reads and the chunk cache need it).
