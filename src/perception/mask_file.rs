@@ -138,25 +138,37 @@ pub fn read_instance_classes(path: &Path) -> Result<BTreeMap<u16, InstanceClass>
 }
 
 /// One mask per non-zero label in `image`, in ascending label order, each with the tightest
-/// roi. Labels that do not occur get no mask.
+/// roi. Labels that do not occur get no mask. Only whole rows inside `height` are read, so a
+/// buffer of the wrong length cannot make this panic.
 pub fn masks_from_labels(image: &LabelImage) -> Vec<(u16, Mask)> {
-    let (w, h) = (image.width, image.height);
-    // Bounding boxes per label value: (x0, y0, x1, y1) inclusive.
-    let mut boxes: BTreeMap<u16, (u32, u32, u32, u32)> = BTreeMap::new();
-    for (i, &label) in image.labels.iter().enumerate() {
-        if label == 0 {
-            continue;
+    let w = image.width as usize;
+    if w == 0 {
+        return Vec::new();
+    }
+    let rows = (image.labels.len() / w).min(image.height as usize);
+    let labels = &image.labels[..rows * w];
+    // Bounding boxes per label value: (x0, y0, x1, y1) inclusive; x0 == u32::MAX when unused.
+    let top = labels.iter().copied().max().unwrap_or(0);
+    let mut boxes = vec![(u32::MAX, u32::MAX, 0u32, 0u32); usize::from(top) + 1];
+    for (y, row) in labels.chunks_exact(w).enumerate() {
+        for (x, &label) in row.iter().enumerate() {
+            if label != 0 {
+                let (x, y) = (x as u32, y as u32);
+                let b = &mut boxes[usize::from(label)];
+                b.0 = b.0.min(x);
+                b.1 = b.1.min(y);
+                b.2 = b.2.max(x);
+                b.3 = b.3.max(y);
+            }
         }
-        let (x, y) = ((i % w as usize) as u32, (i / w as usize) as u32);
-        let b = boxes.entry(label).or_insert((x, y, x, y));
-        b.0 = b.0.min(x);
-        b.1 = b.1.min(y);
-        b.2 = b.2.max(x);
-        b.3 = b.3.max(y);
     }
     boxes
         .into_iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, b)| b.0 != u32::MAX)
         .map(|(label, (x0, y0, x1, y1))| {
+            let label = label as u16;
             let roi = PixelRect {
                 x: x0,
                 y: y0,
@@ -165,16 +177,16 @@ pub fn masks_from_labels(image: &LabelImage) -> Vec<(u16, Mask)> {
             };
             let mut bits = Vec::with_capacity(roi.w as usize * roi.h as usize);
             for y in roi.y..roi.y + roi.h {
-                let row = y as usize * w as usize;
+                let row = y as usize * w;
                 bits.extend(
-                    image.labels[row + roi.x as usize..row + (roi.x + roi.w) as usize]
+                    labels[row + roi.x as usize..row + (roi.x + roi.w) as usize]
                         .iter()
                         .map(|&l| l == label),
                 );
             }
             let mask = Mask {
-                frame_width: w,
-                frame_height: h,
+                frame_width: image.width,
+                frame_height: image.height,
                 roi,
                 bits,
             };

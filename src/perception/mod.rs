@@ -7,6 +7,7 @@
 use pickcell_camera::Frame;
 
 pub mod mask_file;
+pub mod model_free;
 
 /// A rectangle of pixels: columns `x..x + w`, rows `y..y + h`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -134,3 +134,20 @@ pub fn synthetic_frame(intrinsics: Intrinsics, depth: Vec<u16>, scale_m: f32) ->
         source: None,
     }
 }
+
+/// When `PICKCELL_OVERLAY_DIR` is set, draws `detections` over the frame's colour image into
+/// `$PICKCELL_OVERLAY_DIR/<name>.png` for a person to look at; otherwise does nothing.
+pub fn maybe_write_overlay(name: &str, frame: &Frame, detections: &[pickcell::perception::Detection]) {
+    let Some(dir) = std::env::var_os("PICKCELL_OVERLAY_DIR") else {
+        return;
+    };
+    let items: Vec<pickcell::overlay::OverlayItem> = detections
+        .iter()
+        .enumerate()
+        .map(|(k, d)| pickcell::overlay::OverlayItem::from_detection(k as u32 + 1, d))
+        .collect();
+    let image = pickcell::overlay::render_overlay(&frame.color, &frame.intrinsics, &items);
+    let path = PathBuf::from(dir).join(format!("{name}.png"));
+    pickcell::overlay::write_png(&path, &image).expect("write overlay");
+    eprintln!("overlay written to {}", path.display());
+}
