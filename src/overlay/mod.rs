@@ -4,8 +4,11 @@
 //! its mask tinted in a colour of its own ([`instance_color`]) with a solid outline, a label
 //! (`#id class score`, and `REJECTED: reason` on a second line) in a small built-in bitmap font
 //! ([`font`]), the 12 edges of its oriented box projected with the camera intrinsics, and its
-//! grasp frame as two arrows (approach blue, closing green). Rejected items are drawn grey with
-//! red dashed box edges and a red label, so that they read apart from accepted ones at a glance.
+//! grasp frame as two arrows (approach blue, closing green; an arrow along the line of sight is
+//! a circle, with a cross when it points away from the camera). Lines have a black halo so they
+//! read over any picture. Rejected items are drawn grey with red dashed box edges and a red
+//! label, so that they read apart from accepted ones at a glance. Labels are moved off each
+//! other.
 //!
 //! Every 3D line is clipped to the half-space in front of the camera (`z >= NEAR_Z_M`) and then
 //! to the image, so points behind the camera or far outside never panic or wrap around.
@@ -166,6 +169,13 @@ pub fn obb_corners(
     })
 }
 
+/// The corners of a geometry [`Obb`](crate::geometry::Obb) (f32, camera frame) as f64, in the
+/// same order as [`obb_corners`] (both put corner `i` on the `+` side of axis `k` when bit `k`
+/// of `i` is set), ready for [`OverlayItem::obb_corners_in_camera`].
+pub fn corners_of_obb(obb: &crate::geometry::Obb) -> [Point3<f64>; 8] {
+    obb.corners().map(|c| c.cast::<f64>())
+}
+
 /// Projects a camera-frame point (m) to pixel coordinates `(u, v)` with the pinhole model;
 /// `None` when the point is closer than [`NEAR_Z_M`] along the optical axis or not finite.
 /// Pixel centres are at integer coordinates.
@@ -203,6 +213,7 @@ const REJECT_GREY: [u8; 3] = [170, 170, 170];
 const APPROACH_BLUE: [u8; 3] = [30, 110, 255];
 const CLOSING_GREEN: [u8; 3] = [20, 230, 60];
 const WHITE: [u8; 3] = [255, 255, 255];
+const HALO: [u8; 3] = [0, 0, 0];
 
 /// Draws `items` over a copy of `color` with the default [`OverlayStyle`].
 ///
@@ -250,21 +261,36 @@ pub fn render_overlay_with(
     if project_ok {
         for item in items {
             let rejected = item.rejection.is_some();
-            if let Some(corners) = &item.obb_corners_in_camera {
-                let color = if rejected { REJECT_RED } else { item_color(item) };
-                for (a, b) in OBB_EDGES {
-                    canvas.line_3d(intrinsics, &corners[a], &corners[b], color, line_px, rejected);
+            // Each item's lines go down twice: a black halo one pixel wider on each side, then
+            // the colour, so that they read on any picture and over the tinted masks.
+            for halo in [true, false] {
+                let width = if halo { line_px + 2 } else { line_px };
+                if let Some(corners) = &item.obb_corners_in_camera {
+                    let color = match (halo, rejected) {
+                        (true, _) => HALO,
+                        (false, true) => REJECT_RED,
+                        (false, false) => item_color(item),
+                    };
+                    for (a, b) in OBB_EDGES {
+                        canvas.line_3d(intrinsics, &corners[a], &corners[b], color, width, rejected);
+                    }
                 }
-            }
-            if let Some(grasp) = &item.grasp {
-                canvas.grasp(intrinsics, grasp, line_px, rejected);
+                if let Some(grasp) = &item.grasp {
+                    canvas.grasp(intrinsics, grasp, width, rejected, halo);
+                }
             }
         }
     }
     if style.draw_labels {
+        let scale = style.text_scale.max(1);
+        let mut placed: Vec<LabelBox> = Vec::new();
         for item in items {
-            if let Some((x, y)) = label_anchor(item, intrinsics, project_ok) {
-                canvas.label(x, y, &item.label_lines(), item, style.text_scale.max(1));
+            if let Some(anchor) = label_anchor(item, intrinsics, project_ok) {
+                let lines = item.label_lines();
+                let size = label_size(&lines, scale);
+                let at = place_label(anchor, size, (canvas.width, canvas.height), &placed);
+                canvas.label(&at, &lines, item, scale);
+                placed.push(at);
             }
         }
     }
@@ -591,11 +617,18 @@ impl Canvas {
         }
     }
 
-    fn grasp(&mut self, intrinsics: &Intrinsics, grasp: &GraspMarker, width: u32, rejected: bool) {
-        let (approach, closing) = if rejected {
-            (REJECT_RED, REJECT_GREY)
-        } else {
-            (APPROACH_BLUE, CLOSING_GREEN)
+    fn grasp(
+        &mut self,
+        intrinsics: &Intrinsics,
+        grasp: &GraspMarker,
+        width: u32,
+        rejected: bool,
+        halo: bool,
+    ) {
+        let (approach, closing) = match (halo, rejected) {
+            (true, _) => (HALO, HALO),
+            (false, true) => (REJECT_RED, REJECT_GREY),
+            (false, false) => (APPROACH_BLUE, CLOSING_GREEN),
         };
         let o = grasp.origin_in_camera;
         self.arrow_3d(
@@ -617,7 +650,12 @@ impl Canvas {
             rejected,
         );
         if let Some((u, v)) = project_to_pixel(intrinsics, &o) {
-            self.dot(clamp_to_i64(u), clamp_to_i64(v), width + 3, WHITE);
+            let (size, color) = if halo {
+                (width + 3, HALO)
+            } else {
+                (width + 1, WHITE)
+            };
+            self.dot(clamp_to_i64(u), clamp_to_i64(v), size, color);
         }
     }
 
@@ -640,14 +678,9 @@ impl Canvas {
         }
     }
 
-    /// A label box holding `lines`, placed just above `(x, y)` when there is room, else below
-    /// it, and shifted to lie inside the image when it fits at all.
-    fn label(&mut self, x: i64, y: i64, lines: &[String], item: &OverlayItem, scale: u32) {
-        let (w, h) = label_size(lines, scale);
-        let (img_w, img_h) = (i64::from(self.width), i64::from(self.height));
-        let top = if y - h >= 0 { y - h } else { y };
-        let top = top.clamp(0, (img_h - h).max(0));
-        let left = x.clamp(0, (img_w - w).max(0));
+    /// Draws the label box `at` holding `lines`.
+    fn label(&mut self, at: &LabelBox, lines: &[String], item: &OverlayItem, scale: u32) {
+        let LabelBox { left, top, w, h } = *at;
         let rejected = item.rejection.is_some();
         let background = if rejected { [110, 0, 0] } else { [20, 20, 20] };
         for yy in top..top + h {
@@ -673,6 +706,56 @@ impl Canvas {
             self.text(left + pad, ty, line, color, scale);
         }
     }
+}
+
+/// A label's rectangle in pixels: columns `left..left + w`, rows `top..top + h`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct LabelBox {
+    left: i64,
+    top: i64,
+    w: i64,
+    h: i64,
+}
+
+impl LabelBox {
+    fn overlaps(&self, other: &Self) -> bool {
+        self.left < other.left + other.w
+            && other.left < self.left + self.w
+            && self.top < other.top + other.h
+            && other.top < self.top + self.h
+    }
+}
+
+/// Where a label of `size` anchored at `(x, y)` goes: just above the anchor when there is room,
+/// else at it, else stepping down (then up) one label height at a time until it overlaps no
+/// label placed before; always shifted to lie inside the image when it fits. When every try
+/// overlaps, the first one is used.
+fn place_label(
+    (x, y): (i64, i64),
+    (w, h): (i64, i64),
+    (img_w, img_h): (u32, u32),
+    placed: &[LabelBox],
+) -> LabelBox {
+    let (img_w, img_h) = (i64::from(img_w), i64::from(img_h));
+    let left = x.clamp(0, (img_w - w).max(0));
+    let first = if y - h >= 0 { y - h } else { y };
+    let tries = std::iter::once(first)
+        .chain(std::iter::once(y))
+        .chain((1..=8).map(|k| y + k * h))
+        .chain((1..=8).map(|k| first - k * h));
+    let boxes: Vec<LabelBox> = tries
+        .map(|top| LabelBox {
+            left,
+            top: top.clamp(0, (img_h - h).max(0)),
+            w,
+            h,
+        })
+        .collect();
+    boxes
+        .iter()
+        .find(|b| placed.iter().all(|p| !p.overlaps(b)))
+        .copied()
+        .unwrap_or(boxes[0])
 }
 
 /// Width and height in pixels of the label box for `lines` at `scale`.
