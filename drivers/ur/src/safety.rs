@@ -11,8 +11,9 @@
 //! - [`SpeedLimiter`]: caps joint speed/acceleration for moveJ and TCP speed/acceleration for
 //!   moveL (refusing above them, never silently slowing), rejects non-finite parameters.
 //! - [`JointLimitGuard`]: moveJ targets within joint limits; for moveL every sample of the
-//!   straight path solved by IK continuously from the current joints, within the limits and
-//!   clear of singularities.
+//!   straight path solved by IK continuously from the current joints, within the limits,
+//!   without crossing the wrist or elbow singularity (a sign change of sin θ5 or sin θ3
+//!   between samples) and without a jump of more than 0.5 rad between samples.
 //! - [`WorkspaceGuard`]: the TCP stays inside an axis-aligned box in the base frame: the moveL
 //!   target and samples of its straight path, the moveJ target's FK and samples of the
 //!   joint-space path.
@@ -522,12 +523,24 @@ impl<A: Arm> Arm for JointLimitGuard<A> {
                     "moveL path sample {i}: no solution within the joint limits: {e}"
                 ))
             })?;
-            // The controller follows the path continuously: a jump means a branch change.
-            let jump = (0..6).map(|j| (next[j] - q[j]).abs()).fold(0.0, f64::max);
-            if i > 0 && jump > 0.5 {
-                return Err(refused(format!(
-                    "moveL path sample {i}: joints would jump {jump:.3} rad (a singularity or a limit on the way)"
-                )));
+            // The controller follows the path continuously: a sign change of sin θ5 (wrist) or
+            // sin θ3 (elbow) between samples crosses a singularity, a jump is a branch change.
+            if i > 0 {
+                for (joint, name) in [(4, "wrist"), (2, "elbow")] {
+                    if next[joint].sin() * q[joint].sin() <= 0.0 {
+                        return Err(refused(format!(
+                            "moveL path sample {i}: the path crosses the {name} singularity \
+                             (joint {joint} from {:.4} to {:.4} rad)",
+                            q[joint], next[joint]
+                        )));
+                    }
+                }
+                let jump = (0..6).map(|j| (next[j] - q[j]).abs()).fold(0.0, f64::max);
+                if jump > 0.5 {
+                    return Err(refused(format!(
+                        "moveL path sample {i}: joints would jump {jump:.3} rad (a singularity or a limit on the way)"
+                    )));
+                }
             }
             q = next;
         }
