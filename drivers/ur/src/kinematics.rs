@@ -363,11 +363,14 @@ pub struct IkSolution {
 /// ```
 pub fn inverse_all(dh: &DhParams, base_from_flange: &Isometry3<f64>) -> Result<Vec<IkSolution>, IkError> {
     dh.check_ur_structure()?;
-    let pose = isometry_to_pose_vector(base_from_flange);
-    if pose.iter().any(|v| !v.is_finite()) {
+    // The pose vector is only for error messages: computed when one is returned.
+    let pose = || isometry_to_pose_vector(base_from_flange);
+    let finite = base_from_flange.translation.vector.iter().all(|v| v.is_finite())
+        && base_from_flange.rotation.coords.iter().all(|v| v.is_finite());
+    if !finite {
         return Err(IkError::NonFinite {
             what: "pose",
-            values: pose,
+            values: pose(),
         });
     }
     let (a2, a3) = (dh.a_m[1], dh.a_m[2]);
@@ -387,7 +390,7 @@ pub fn inverse_all(dh: &DhParams, base_from_flange: &Isometry3<f64>) -> Result<V
     let in_plane_sq = radius * radius - d4 * d4;
     if in_plane_sq < 0.0 {
         return Err(IkError::OutOfReach {
-            pose,
+            pose: pose(),
             reason: format!(
                 "wrist centre {radius:.4} m from the base axis, closer than the shoulder offset {:.4} m",
                 d4.abs()
@@ -397,7 +400,7 @@ pub fn inverse_all(dh: &DhParams, base_from_flange: &Isometry3<f64>) -> Result<V
     let in_plane = in_plane_sq.sqrt();
     if in_plane < SHOULDER_SINGULARITY_M {
         return Err(IkError::ShoulderSingularity {
-            pose,
+            pose: pose(),
             distance_m: in_plane,
         });
     }
@@ -417,7 +420,7 @@ pub fn inverse_all(dh: &DhParams, base_from_flange: &Isometry3<f64>) -> Result<V
         let s5_abs = t5_abs.sin();
         if s5_abs < WRIST_SINGULARITY_SIN {
             return Err(IkError::WristSingularity {
-                pose,
+                pose: pose(),
                 sin_theta5: s5_abs,
             });
         }
@@ -461,7 +464,7 @@ pub fn inverse_all(dh: &DhParams, base_from_flange: &Isometry3<f64>) -> Result<V
     }
     if solutions.is_empty() {
         return Err(IkError::OutOfReach {
-            pose,
+            pose: pose(),
             reason: elbow_reason,
         });
     }
