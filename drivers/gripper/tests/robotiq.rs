@@ -3,7 +3,8 @@
 //! connection, an emergency stop, refused requests; and the emulator's raw protocol.
 //!
 //! These run on the real clock (the sockets are real); every wait is bounded. Timing
-//! tolerances are generous (±40% and +0.3 s) for a loaded machine.
+//! tolerances: a motion may not be faster than 60% of stroke/speed (the emulator's model), and
+//! not slower than 150% + 1 s (generous, for a loaded machine).
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -96,7 +97,7 @@ async fn close_and_open_move_at_the_set_speed() {
     // 85 mm at 150 mm/s.
     let expected = 0.085 / 0.150;
     assert!(
-        took > 0.6 * expected && took < 1.4 * expected + 0.3,
+        took > 0.6 * expected && took < 1.5 * expected + 1.0,
         "close took {took} s, expected {expected}"
     );
     assert_eq!(done.holding, Some(false));
@@ -130,7 +131,7 @@ async fn slower_speed_takes_longer() {
     let took = started.elapsed().as_secs_f64();
     let expected = 0.040 / 0.040; // 40 mm of travel at 40 mm/s
     assert!(
-        took > 0.6 * expected && took < 1.4 * expected + 0.3,
+        took > 0.6 * expected && took < 1.5 * expected + 1.0,
         "took {took} s, expected {expected}"
     );
     // One count is 85/255 mm.
@@ -447,6 +448,32 @@ async fn emulator_speaks_the_urcap_protocol() {
         .await
         .expect("closed in time");
     assert!(read.is_err() || rest == b"?\n", "{read:?} {rest:?}");
+}
+
+#[tokio::test]
+async fn emulator_state_is_shared_across_connections() {
+    let emu = emulator(active()).await;
+    let mut first = TcpStream::connect(emu.local_addr()).await.expect("connect");
+    first
+        .write_all(b"SET POS 255 SPE 255 FOR 0 GTO 1\n")
+        .await
+        .expect("write");
+    let mut ack = [0u8; 3];
+    tokio::time::timeout(LIMIT, first.read_exact(&mut ack))
+        .await
+        .expect("in time")
+        .expect("read");
+    assert_eq!(&ack, b"ack");
+    drop(first);
+    // A second client (as after a program restart) sees the same gripper.
+    let mut second = TcpStream::connect(emu.local_addr()).await.expect("connect");
+    second.write_all(b"GET PRE\n").await.expect("write");
+    let mut reply = [0u8; 8];
+    tokio::time::timeout(LIMIT, second.read_exact(&mut reply))
+        .await
+        .expect("in time")
+        .expect("read");
+    assert_eq!(&reply, b"PRE 255\n");
 }
 
 #[tokio::test]

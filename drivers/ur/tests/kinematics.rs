@@ -334,6 +334,25 @@ fn shoulder_singular_poses_error() {
 }
 
 #[test]
+fn stretched_elbow_still_solves() {
+    // θ3 = 0: the elbow at full stretch, the two elbow branches coincide. The closed form
+    // loses half its digits in acos near 1, hence 1e-7 here instead of 1e-9.
+    for (name, dh) in DhParams::ALL {
+        let q = [0.2, -0.3, 0.0, -1.0, 0.9, 0.1];
+        let pose = forward(&dh, &q);
+        let solutions = inverse_all(&dh, &pose).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(
+            solutions.iter().any(|s| s.q[2].abs() < 1e-6),
+            "{name}: {solutions:?}"
+        );
+        for s in &solutions {
+            let (dp, dr) = pose_error(&forward(&dh, &s.q), &pose);
+            assert!(dp < 1e-7 && dr < 1e-7, "{name}: {dp:e} m {dr:e} rad");
+        }
+    }
+}
+
+#[test]
 fn tcp_variant_round_trips() {
     let mut rng = ChaCha8Rng::seed_from_u64(17);
     let flange_from_tcp = pose_vector_to_isometry(&[0.01, -0.02, 0.15, 0.0, 0.3, 0.0]);
