@@ -495,3 +495,84 @@ async fn emulator_serves_loopback_only_and_shuts_down() {
     assert!(matches!(read, Ok(0) | Err(_)), "connection closed by shutdown");
     assert!(TcpStream::connect(addr).await.is_err(), "no longer listening");
 }
+
+/// A stand-in URCap that answers from a script, to test the client against replies the
+/// emulator never gives. Serves one connection; each received line gets the next reply.
+async fn scripted_server(replies: Vec<&'static str>) -> SocketAddr {
+    let listener = tokio::net::TcpListener::bind(loopback()).await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    tokio::spawn(async move {
+        let Ok((stream, _)) = listener.accept().await else {
+            return;
+        };
+        let (read, mut write) = stream.into_split();
+        let mut lines = tokio::io::AsyncBufReadExt::lines(tokio::io::BufReader::new(read));
+        for reply in replies {
+            match lines.next_line().await {
+                Ok(Some(_)) => {}
+                _ => return,
+            }
+            if write.write_all(reply.as_bytes()).await.is_err() {
+                return;
+            }
+        }
+        // Then silence, holding the connection open until the client gives up.
+        while let Ok(Some(_)) = lines.next_line().await {}
+    });
+    addr
+}
+
+#[tokio::test]
+async fn ack_with_a_newline_and_stray_blank_lines_are_accepted() {
+    // GET STA (active), then SET ... GTO 1 answered "ack\n", then polls: STA OBJ POS PRE FLT.
+    let addr = scripted_server(vec![
+        "STA 3\n",
+        "ack\n",
+        "STA 3\n",
+        "OBJ 3\n",
+        "POS 255\n",
+        "PRE 255\n",
+        "FLT 0\n",
+    ])
+    .await;
+    let gripper = RobotiqGripper::connect(fast_config(addr)).await.expect("connect");
+    let done = gripper
+        .close(CloseRequest::full())
+        .expect("sent")
+        .wait_timeout(LIMIT)
+        .await
+        .expect("closes");
+    assert_eq!(done.holding, Some(false));
+    assert!(done.width_m.expect("measured") < 1e-3);
+}
+
+#[tokio::test]
+async fn a_wrong_variable_in_a_reply_is_a_protocol_error() {
+    let addr = scripted_server(vec!["POS 3\n"]).await;
+    match RobotiqGripper::connect(fast_config(addr)).await {
+        Err(GripperError::Protocol(text)) => {
+            assert!(text.contains("GET STA") && text.contains("POS 3"), "{text}");
+        }
+        other => panic!("expected a protocol error, got {other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn a_value_out_of_range_is_a_protocol_error() {
+    let addr = scripted_server(vec!["STA 300\n"]).await;
+    match RobotiqGripper::connect(fast_config(addr)).await {
+        Err(GripperError::Protocol(text)) => assert!(text.contains("300"), "{text}"),
+        other => panic!("expected a protocol error, got {other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn a_silent_gripper_times_out() {
+    let addr = scripted_server(vec![]).await;
+    let mut config = fast_config(addr);
+    config.reply_timeout_s = 0.2;
+    match tokio::time::timeout(LIMIT, RobotiqGripper::connect(config)).await {
+        Ok(Err(GripperError::Timeout { after })) => assert_eq!(after, Duration::from_millis(200)),
+        other => panic!("expected a reply timeout, got {other:?}"),
+    }
+}
