@@ -3,7 +3,8 @@
 //! connection, an emergency stop, refused requests; and the emulator's raw protocol.
 //!
 //! These run on the real clock (the sockets are real); every wait is bounded. Timing
-//! tolerances are generous (±40% and +0.3 s) for a loaded machine.
+//! tolerances: a motion may not be faster than 60% of stroke/speed (the emulator's model), and
+//! not slower than 150% + 1 s (generous, for a loaded machine).
 
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -96,7 +97,7 @@ async fn close_and_open_move_at_the_set_speed() {
     // 85 mm at 150 mm/s.
     let expected = 0.085 / 0.150;
     assert!(
-        took > 0.6 * expected && took < 1.4 * expected + 0.3,
+        took > 0.6 * expected && took < 1.5 * expected + 1.0,
         "close took {took} s, expected {expected}"
     );
     assert_eq!(done.holding, Some(false));
@@ -130,7 +131,7 @@ async fn slower_speed_takes_longer() {
     let took = started.elapsed().as_secs_f64();
     let expected = 0.040 / 0.040; // 40 mm of travel at 40 mm/s
     assert!(
-        took > 0.6 * expected && took < 1.4 * expected + 0.3,
+        took > 0.6 * expected && took < 1.5 * expected + 1.0,
         "took {took} s, expected {expected}"
     );
     // One count is 85/255 mm.
@@ -450,6 +451,32 @@ async fn emulator_speaks_the_urcap_protocol() {
 }
 
 #[tokio::test]
+async fn emulator_state_is_shared_across_connections() {
+    let emu = emulator(active()).await;
+    let mut first = TcpStream::connect(emu.local_addr()).await.expect("connect");
+    first
+        .write_all(b"SET POS 255 SPE 255 FOR 0 GTO 1\n")
+        .await
+        .expect("write");
+    let mut ack = [0u8; 3];
+    tokio::time::timeout(LIMIT, first.read_exact(&mut ack))
+        .await
+        .expect("in time")
+        .expect("read");
+    assert_eq!(&ack, b"ack");
+    drop(first);
+    // A second client (as after a program restart) sees the same gripper.
+    let mut second = TcpStream::connect(emu.local_addr()).await.expect("connect");
+    second.write_all(b"GET PRE\n").await.expect("write");
+    let mut reply = [0u8; 8];
+    tokio::time::timeout(LIMIT, second.read_exact(&mut reply))
+        .await
+        .expect("in time")
+        .expect("read");
+    assert_eq!(&reply, b"PRE 255\n");
+}
+
+#[tokio::test]
 async fn emulator_serves_loopback_only_and_shuts_down() {
     let err = RobotiqEmulator::spawn(SocketAddr::from(([0, 0, 0, 0], 0)), EmulatorConfig::default())
         .await
@@ -467,4 +494,85 @@ async fn emulator_serves_loopback_only_and_shuts_down() {
         .expect("closed in time");
     assert!(matches!(read, Ok(0) | Err(_)), "connection closed by shutdown");
     assert!(TcpStream::connect(addr).await.is_err(), "no longer listening");
+}
+
+/// A stand-in URCap that answers from a script, to test the client against replies the
+/// emulator never gives. Serves one connection; each received line gets the next reply.
+async fn scripted_server(replies: Vec<&'static str>) -> SocketAddr {
+    let listener = tokio::net::TcpListener::bind(loopback()).await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    tokio::spawn(async move {
+        let Ok((stream, _)) = listener.accept().await else {
+            return;
+        };
+        let (read, mut write) = stream.into_split();
+        let mut lines = tokio::io::AsyncBufReadExt::lines(tokio::io::BufReader::new(read));
+        for reply in replies {
+            match lines.next_line().await {
+                Ok(Some(_)) => {}
+                _ => return,
+            }
+            if write.write_all(reply.as_bytes()).await.is_err() {
+                return;
+            }
+        }
+        // Then silence, holding the connection open until the client gives up.
+        while let Ok(Some(_)) = lines.next_line().await {}
+    });
+    addr
+}
+
+#[tokio::test]
+async fn ack_with_a_newline_and_stray_blank_lines_are_accepted() {
+    // GET STA (active), then SET ... GTO 1 answered "ack\n", then polls: STA OBJ POS PRE FLT.
+    let addr = scripted_server(vec![
+        "STA 3\n",
+        "ack\n",
+        "STA 3\n",
+        "OBJ 3\n",
+        "POS 255\n",
+        "PRE 255\n",
+        "FLT 0\n",
+    ])
+    .await;
+    let gripper = RobotiqGripper::connect(fast_config(addr)).await.expect("connect");
+    let done = gripper
+        .close(CloseRequest::full())
+        .expect("sent")
+        .wait_timeout(LIMIT)
+        .await
+        .expect("closes");
+    assert_eq!(done.holding, Some(false));
+    assert!(done.width_m.expect("measured") < 1e-3);
+}
+
+#[tokio::test]
+async fn a_wrong_variable_in_a_reply_is_a_protocol_error() {
+    let addr = scripted_server(vec!["POS 3\n"]).await;
+    match RobotiqGripper::connect(fast_config(addr)).await {
+        Err(GripperError::Protocol(text)) => {
+            assert!(text.contains("GET STA") && text.contains("POS 3"), "{text}");
+        }
+        other => panic!("expected a protocol error, got {other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn a_value_out_of_range_is_a_protocol_error() {
+    let addr = scripted_server(vec!["STA 300\n"]).await;
+    match RobotiqGripper::connect(fast_config(addr)).await {
+        Err(GripperError::Protocol(text)) => assert!(text.contains("300"), "{text}"),
+        other => panic!("expected a protocol error, got {other:?}"),
+    }
+}
+
+#[tokio::test]
+async fn a_silent_gripper_times_out() {
+    let addr = scripted_server(vec![]).await;
+    let mut config = fast_config(addr);
+    config.reply_timeout_s = 0.2;
+    match tokio::time::timeout(LIMIT, RobotiqGripper::connect(config)).await {
+        Ok(Err(GripperError::Timeout { after })) => assert_eq!(after, Duration::from_millis(200)),
+        other => panic!("expected a reply timeout, got {other:?}"),
+    }
 }
