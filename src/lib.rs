@@ -10,10 +10,15 @@
 //! Drivers live in their own crates: `pickcell-camera`, `pickcell-ur`, `pickcell-gripper`.
 
 pub mod calibration;
+pub mod cli;
+pub mod config;
 pub mod geometry;
 pub mod grasp;
+pub mod localize;
 pub mod overlay;
 pub mod perception;
+pub mod pipeline;
+pub mod problems;
 
 /// UR kinematics, re-exported from the UR driver crate so the simulator and the daemon share
 /// one model.

@@ -1,0 +1,3 @@
+//! The command line of the `pickcell` binary: one module per subcommand.
+
+pub mod locate;
