@@ -4,20 +4,22 @@
 //! The seed-1 pipeline runs in [`crate::geometry::localize`] (deprojection, mask selection,
 //! DBSCAN keeping the largest cluster, OBB, camera frame). On top of it this module
 //!
-//! - optionally finds the support plane (ground, table, tote floor) with RANSAC and extends each
-//!   box whose nearest-to-normal axis is within a tilt limit down to that plane: a camera sees
-//!   only the top and the near sides of an object lying on the ground, so the box of the visible
-//!   points is too flat; the object rests on the plane, so its box reaches the plane;
+//! - optionally finds the support plane (ground, table, tote floor) with RANSAC on the points
+//!   outside every mask, and fits each object whose lowest kept point is within a contact
+//!   distance of it with a box that stands on the plane ([`crate::geometry::support`]): a camera
+//!   sees only the top and the near sides of an object lying on the ground, so the free box of
+//!   the visible points is too flat and, for round objects, tilted;
 //! - maps every box into the robot base frame through `base_from_camera`;
 //! - plans a top-down grasp on it ([`crate::grasp`]).
 //!
 //! Ranking the candidates is the sequencer's job: every instance is reported, grasp or not.
 
-use nalgebra::{Isometry3, Point3, Rotation3, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 use pickcell_camera::{Frame, Intrinsics};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::localize::{BoxFit, InstanceLocalization, LocalizeParams, localize_instances};
+use crate::geometry::support::box_on_plane;
 use crate::geometry::{DbscanParams, Eps, GeometryError, Obb, OrganizedCloud, Plane, RansacParams};
 use crate::grasp::{BoxInBase, Grasp, GraspConfig, Rejection, plan_top_down_grasp};
 use crate::perception::Detection;
@@ -61,14 +63,14 @@ pub struct LocalizationConfig {
     pub min_points: usize,
     /// Box fit.
     pub box_fit: BoxFitConfig,
-    /// Find the support plane and extend boxes that rest on it down to it.
-    pub extend_to_support: bool,
+    /// Find the support plane and fit objects resting on it with boxes standing on it.
+    pub rest_on_support: bool,
     /// RANSAC inlier distance of the support plane, metres.
     pub support_distance_m: f64,
     /// Voxel leaf for the support-plane search, metres.
     pub support_voxel_m: f64,
-    /// Largest angle between a box axis and the plane normal for the box to be extended, radians.
-    pub support_max_tilt_rad: f64,
+    /// An object rests on the plane when its lowest kept point is at most this high above it, metres.
+    pub support_contact_m: f64,
 }
 
 impl LocalizationConfig {
@@ -86,12 +88,7 @@ impl LocalizationConfig {
         });
         p.positive(&format!("{key}.support_distance_m"), self.support_distance_m);
         p.positive(&format!("{key}.support_voxel_m"), self.support_voxel_m);
-        let tilt = self.support_max_tilt_rad;
-        p.check(
-            tilt.is_finite() && (0.0..std::f64::consts::FRAC_PI_2).contains(&tilt),
-            &format!("{key}.support_max_tilt_rad"),
-            || format!("{tilt} must be in [0, π/2)"),
-        );
+        p.positive(&format!("{key}.support_contact_m"), self.support_contact_m);
     }
 
     /// The geometry parameters for a camera with these intrinsics.
@@ -136,7 +133,10 @@ impl BoxReport {
             center_m: center.into(),
             axes: [axis(0), axis(1), axis(2)],
             extents_m: extents.into(),
-            rotation_vector: rotation.scaled_axis().into(),
+            // Through the quaternion: robust to the rounding of an f32 rotation.
+            rotation_vector: UnitQuaternion::from_matrix(rotation.matrix())
+                .scaled_axis()
+                .into(),
         }
     }
 
@@ -186,8 +186,8 @@ pub struct InstanceReport {
     pub removed: usize,
     /// `removed / points_in_mask`.
     pub removal_rate: f32,
-    /// Whether the box was extended down to the support plane.
-    pub extended_to_support: bool,
+    /// Whether the box stands on the support plane (else it is the free box of the points).
+    pub on_support: bool,
     /// Box in the camera frame.
     pub obb_in_camera: Option<BoxReport>,
     /// Box in the robot base frame.
@@ -243,7 +243,7 @@ impl Localizer {
         let params = self.config.params(&frame.intrinsics);
         let masks: Vec<_> = detections.iter().map(|d| &d.mask).collect();
         let results = localize_instances(&cloud, &masks, &params);
-        let support = if self.config.extend_to_support {
+        let support = if self.config.rest_on_support {
             self.support_plane(&cloud, detections)?
         } else {
             None
@@ -252,7 +252,7 @@ impl Localizer {
             .iter()
             .zip(results)
             .enumerate()
-            .map(|(i, (d, r))| self.instance_report(i as u32 + 1, d, r, support.as_ref()))
+            .map(|(i, (d, r))| self.instance_report(&cloud, i as u32 + 1, d, r, support.as_ref()))
             .collect();
         Ok(FrameReport {
             seq: frame.seq,
@@ -297,6 +297,7 @@ impl Localizer {
 
     fn instance_report(
         &self,
+        cloud: &OrganizedCloud,
         id: u32,
         d: &Detection,
         result: Result<InstanceLocalization, GeometryError>,
@@ -312,7 +313,7 @@ impl Localizer {
             kept: 0,
             removed: 0,
             removal_rate: 0.0,
-            extended_to_support: false,
+            on_support: false,
             obb_in_camera: None,
             obb_in_base: None,
             grasp: None,
@@ -336,8 +337,11 @@ impl Localizer {
             });
             return report;
         };
-        let (center, rotation, extents, extended) = self.extend(&obb, support);
-        report.extended_to_support = extended;
+        let (obb, on_support) = self.choose_box(cloud, &loc, &obb, support);
+        report.on_support = on_support;
+        let center: Point3<f64> = obb.center.cast();
+        let rotation: Rotation3<f64> = obb.rotation.cast();
+        let extents: Vector3<f64> = obb.extents.cast();
         report.obb_in_camera = Some(BoxReport::new(center, &rotation, extents));
         let center_in_base = self.base_from_camera * center;
         let rotation_in_base = self.base_from_camera.rotation.to_rotation_matrix() * rotation;
@@ -354,48 +358,33 @@ impl Localizer {
         report
     }
 
-    /// The box in f64, extended along its axis nearest the support normal down to the plane
-    /// when that axis is within the tilt limit and the box lies above the plane.
-    fn extend(
+    /// The box to report: the one standing on the support plane when the kept points reach
+    /// down to it, else the free box of the points. `on_support` says which.
+    fn choose_box(
         &self,
-        obb: &Obb,
+        cloud: &OrganizedCloud,
+        loc: &InstanceLocalization,
+        free: &Obb,
         support: Option<&(Plane, usize)>,
-    ) -> (Point3<f64>, Rotation3<f64>, Vector3<f64>, bool) {
-        let center: Point3<f64> = obb.center.cast();
-        let rotation: Rotation3<f64> = obb.rotation.cast();
-        let mut extents: Vector3<f64> = obb.extents.cast();
+    ) -> (Obb, bool) {
         let Some((plane, _)) = support else {
-            return (center, rotation, extents, false);
+            return (*free, false);
         };
-        let normal: Vector3<f64> = plane.normal.cast();
-        let offset = f64::from(plane.offset);
-        let k = (0..3)
-            .max_by(|&a, &b| {
-                rotation
-                    .matrix()
-                    .column(a)
-                    .dot(&normal)
-                    .abs()
-                    .total_cmp(&rotation.matrix().column(b).dot(&normal).abs())
-            })
-            .unwrap_or(2);
-        let axis: Vector3<f64> = rotation.matrix().column(k).into_owned();
-        let cos = axis.dot(&normal);
-        if cos.abs() < self.config.support_max_tilt_rad.cos() {
-            return (center, rotation, extents, false);
+        let points: Vec<Point3<f32>> = loc
+            .kept_pixels
+            .iter()
+            .map(|&i| cloud.points()[i as usize])
+            .collect();
+        let lowest = points
+            .iter()
+            .map(|p| plane.signed_distance(p))
+            .fold(f32::INFINITY, f32::min);
+        if !(lowest.is_finite() && f64::from(lowest) <= self.config.support_contact_m) {
+            return (*free, false);
         }
-        // Unit direction along the axis that goes away from the camera, towards the plane.
-        let down = if cos > 0.0 { -axis } else { axis };
-        let top = center - down * (extents[k] / 2.0);
-        let bottom = center + down * (extents[k] / 2.0);
-        // Distance from the bottom face centre to the plane, along `down`.
-        let height_of_bottom = normal.dot(&bottom.coords) + offset;
-        let along = height_of_bottom / (-down.dot(&normal));
-        if !(along.is_finite() && along > 0.0) {
-            return (center, rotation, extents, false);
+        match box_on_plane(&points, plane) {
+            Some(b) => (b, true),
+            None => (*free, false),
         }
-        extents[k] += along;
-        let new_center = top + down * (extents[k] / 2.0);
-        (new_center, rotation, extents, true)
     }
 }

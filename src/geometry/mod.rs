@@ -19,6 +19,7 @@ pub mod dbscan;
 pub mod localize;
 pub mod obb;
 pub mod plane;
+pub mod support;
 pub mod voxel;
 
 pub use cloud::{OrganizedCloud, Selection};

@@ -121,7 +121,7 @@ fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
 }
 
 /// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
-fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
     let hull = convex_hull(points);
     if hull.len() < 3 {
         return None;
@@ -210,7 +210,7 @@ impl Obb {
     }
 
     /// Sorts the axes by extent (longest first), fixes their signs (module docs) and builds the box.
-    fn canonical(center: Vector3<f64>, axes: Matrix3<f64>, ext: Vector3<f64>) -> Self {
+    pub(crate) fn canonical(center: Vector3<f64>, axes: Matrix3<f64>, ext: Vector3<f64>) -> Self {
         let mut order = [0usize, 1, 2];
         order.sort_by(|&i, &j| ext[j].total_cmp(&ext[i]));
         let mut a0 = axes.column(order[0]).into_owned();
