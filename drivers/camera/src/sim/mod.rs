@@ -152,8 +152,10 @@ impl Default for SimConfig {
 
 /// Most objects a generated scene may ask for.
 const MAX_GENERATED_OBJECTS: usize = 200;
-/// Placement attempts per generated object before giving up.
-const PLACEMENT_ATTEMPTS: usize = 400;
+/// Placement attempts per draw of a generated object.
+const PLACEMENT_ATTEMPTS: usize = 200;
+/// Draws (class and size) per generated object before generation gives up.
+const OBJECT_DRAWS: usize = 8;
 
 impl SimConfig {
     /// Checks every field and cross-field rule; the error lists every problem, each naming its
@@ -254,45 +256,49 @@ impl SimConfig {
         let m = self.view_margin_px as f64;
         let mut footprints: Vec<Footprint> = Vec::new();
         for n in 0..self.object_count {
-            let class = LitterClass::ALL[rng.random_range(0..LitterClass::ALL.len())];
-            let (shape, size, rest) = scene::random_object(&mut rng, class);
             let mut placed = false;
-            for _ in 0..PLACEMENT_ATTEMPTS {
-                let u = rng.random_range(m..k.width as f64 - m);
-                let v = rng.random_range(m..k.height as f64 - m);
-                let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-                let dir = base_from_camera.rotation * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
-                let origin = base_from_camera.translation.vector;
-                if dir.z >= 0.0 {
-                    continue;
+            // An object too large for the free space left is drawn again (new class and size).
+            'draws: for _ in 0..OBJECT_DRAWS {
+                let class = LitterClass::ALL[rng.random_range(0..LitterClass::ALL.len())];
+                let (shape, size, rest) = scene::random_object(&mut rng, class);
+                for _ in 0..PLACEMENT_ATTEMPTS {
+                    let u = rng.random_range(m..k.width as f64 - m);
+                    let v = rng.random_range(m..k.height as f64 - m);
+                    let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+                    let dir =
+                        base_from_camera.rotation * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+                    let origin = base_from_camera.translation.vector;
+                    if dir.z >= 0.0 {
+                        continue;
+                    }
+                    let ground = origin + dir * ((self.ground_z_m - origin.z) / dir.z);
+                    let object = SceneObject {
+                        id: n as u32 + 1,
+                        class,
+                        shape: shape.clone(),
+                        base_from_object: resting_pose(rest, &size, ground.x, ground.y, yaw, self.ground_z_m),
+                        size_m: size,
+                    };
+                    let in_view = object.corners_in_base().iter().all(|c| {
+                        let c = camera_from_base * c;
+                        let (pu, pv) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+                        c.z > 0.0
+                            && pu >= m
+                            && pv >= m
+                            && pu <= k.width as f64 - 1.0 - m
+                            && pv <= k.height as f64 - 1.0 - m
+                    });
+                    let footprint = Footprint::of(&object);
+                    if !in_view || footprints.iter().any(|f| f.overlaps(&footprint, self.min_gap_m)) {
+                        continue;
+                    }
+                    footprints.push(footprint);
+                    scene
+                        .insert(object)
+                        .map_err(|e| CameraError::Config(format!("sim: generated object {}: {e}", n + 1)))?;
+                    placed = true;
+                    break 'draws;
                 }
-                let ground = origin + dir * ((self.ground_z_m - origin.z) / dir.z);
-                let object = SceneObject {
-                    id: n as u32 + 1,
-                    class,
-                    shape: shape.clone(),
-                    base_from_object: resting_pose(rest, &size, ground.x, ground.y, yaw, self.ground_z_m),
-                    size_m: size,
-                };
-                let in_view = object.corners_in_base().iter().all(|c| {
-                    let c = camera_from_base * c;
-                    let (pu, pv) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
-                    c.z > 0.0
-                        && pu >= m
-                        && pv >= m
-                        && pu <= k.width as f64 - 1.0 - m
-                        && pv <= k.height as f64 - 1.0 - m
-                });
-                let footprint = Footprint::of(&object);
-                if !in_view || footprints.iter().any(|f| f.overlaps(&footprint, self.min_gap_m)) {
-                    continue;
-                }
-                footprints.push(footprint);
-                scene
-                    .insert(object)
-                    .map_err(|e| CameraError::Config(format!("sim: generated object {}: {e}", n + 1)))?;
-                placed = true;
-                break;
             }
             if !placed {
                 return Err(CameraError::Config(format!(
@@ -440,6 +446,8 @@ struct State {
     next_seq: u64,
     /// The last scene rendered and its picture; re-rendered when the world differs.
     cache: Option<(Scene, Arc<Render>)>,
+    /// The ground as this camera sees it, for the last ground height rendered.
+    background: Option<render::Background>,
     stats: CameraStats,
 }
 
@@ -518,12 +526,13 @@ impl SimCamera {
         let picture = match &state.cache {
             Some((cached, picture)) if *cached == scene => Arc::clone(picture),
             _ => {
-                let picture = Arc::new(render::render(
-                    &scene,
-                    &self.config.intrinsics,
-                    &self.base_from_camera,
-                    self.config.seed,
-                ));
+                let k = &self.config.intrinsics;
+                let ground = match state.background.take() {
+                    Some(ground) if ground.ground_z_m == scene.ground_z_m => ground,
+                    _ => render::background(k, &self.base_from_camera, scene.ground_z_m, self.config.seed),
+                };
+                let picture = Arc::new(render::render_on(&ground, &scene, k, &self.base_from_camera));
+                state.background = Some(ground);
                 tracing::debug!(
                     seq,
                     objects = scene.objects.len(),

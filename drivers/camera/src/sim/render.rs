@@ -5,9 +5,13 @@
 //! usual `x = z (u - cx) / fx` gives back the exact surface point. The ray parameter along this
 //! direction is the optical-frame z, which is what the depth image stores. Each object is tested
 //! only for pixels inside the screen rectangle of its projected bounding box; every pixel
-//! records the nearest hit over the objects and the ground plane.
+//! records the nearest hit over the objects and the ground plane. The textured ground alone
+//! ([`Background`]) depends only on the camera, so it is rendered once and the objects are cast
+//! over it. Bands of rows render in parallel (rayon); the result does not depend on the number
+//! of threads.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+use rayon::prelude::*;
 
 use super::scene::{LitterClass, Scene, SceneObject};
 use super::shapes::Shape;
@@ -45,110 +49,253 @@ pub struct Render {
 /// An object ready for casting: base-to-object transform and its screen rectangle.
 struct Prepared<'a> {
     object: &'a SceneObject,
-    object_from_base_rot: Matrix3<f64>,
+    /// Rotates optical-frame ray directions into the object frame.
+    object_from_camera_rot: Matrix3<f64>,
     base_from_object_rot: Matrix3<f64>,
-    position_in_base: Vector3<f64>,
+    /// The camera centre in the object frame: every ray of this object starts here.
+    origin_local: Point3<f64>,
     /// Inclusive pixel rectangle `[u0, u1] x [v0, v1]`, or `None` when off screen.
     rect: Option<[u32; 4]>,
     truncated: bool,
     tint: f64,
 }
 
-/// Renders the scene seen by a camera at `base_from_camera` (optical frame: x right, y down,
-/// z forward) with the given intrinsics. `texture_seed` picks the ground texture.
+/// The ground alone as a camera sees it: depth and textured colour of every pixel. It depends
+/// only on the camera and the ground height, so a camera that does not move computes it once
+/// and renders every scene change on top of it ([`render_on`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Background {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Height of the ground plane in the base frame, metres.
+    pub ground_z_m: f64,
+    /// Optical-frame z of the ground, metres; 0 where the ray misses it.
+    pub depth_m: Vec<f32>,
+    /// RGB8 colour of the ground (sky colour where the ray misses it).
+    pub color: Vec<u8>,
+}
+
+/// Renders the ground plane `z = ground_z_m` (base frame) with its texture.
 ///
-/// A camera below the ground sees the ground's underside as nothing (its rays reach the plane
-/// from below and are not counted as hits); config validation refuses such poses.
+/// A camera below the ground sees nothing: rays reaching the plane from below are not hits
+/// (config validation refuses such poses).
+pub fn background(
+    intrinsics: &Intrinsics,
+    base_from_camera: &Isometry3<f64>,
+    ground_z_m: f64,
+    texture_seed: u64,
+) -> Background {
+    let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+    let k = intrinsics;
+    let r_bc = base_from_camera.rotation.to_rotation_matrix().into_inner();
+    let origin = base_from_camera.translation.vector;
+    let light = Vector3::from(LIGHT_DIR).normalize();
+    let shade = AMBIENT + (1.0 - AMBIENT) * light.z;
+    let mut depth_m = vec![0.0f32; w * h];
+    let mut color = vec![0u8; w * h * 3];
+    depth_m
+        .par_chunks_mut(w)
+        .zip(color.par_chunks_mut(w * 3))
+        .enumerate()
+        .for_each(|(v, (depth, color))| {
+            let y = (v as f64 - k.cy) / k.fy;
+            for u in 0..w {
+                let dir = r_bc * Vector3::new((u as f64 - k.cx) / k.fx, y, 1.0);
+                let rgb = if dir.z < 0.0 && origin.z > ground_z_m {
+                    let t = (ground_z_m - origin.z) / dir.z;
+                    depth[u] = t as f32;
+                    let hit = origin + dir * t;
+                    scale_rgb(ground_albedo(hit.x, hit.y, texture_seed), shade)
+                } else {
+                    SKY_RGB
+                };
+                color[u * 3..u * 3 + 3].copy_from_slice(&rgb);
+            }
+        });
+    Background {
+        width: intrinsics.width,
+        height: intrinsics.height,
+        ground_z_m,
+        depth_m,
+        color,
+    }
+}
+
+/// Renders the scene seen by a camera at `base_from_camera` (optical frame: x right, y down,
+/// z forward) with the given intrinsics. `texture_seed` picks the ground texture. The same as
+/// [`render_on`] over a fresh [`background`].
 pub fn render(
     scene: &Scene,
     intrinsics: &Intrinsics,
     base_from_camera: &Isometry3<f64>,
     texture_seed: u64,
 ) -> Render {
+    let ground = background(intrinsics, base_from_camera, scene.ground_z_m, texture_seed);
+    render_on(&ground, scene, intrinsics, base_from_camera)
+}
+
+/// Renders the scene's objects over a ground already rendered for this camera (same
+/// intrinsics and pose; the caller keeps them together). Only the pixels inside objects'
+/// screen rectangles are cast. A background of another size or ground height is not used:
+/// a fresh one is rendered (with texture seed 0).
+pub fn render_on(
+    ground: &Background,
+    scene: &Scene,
+    intrinsics: &Intrinsics,
+    base_from_camera: &Isometry3<f64>,
+) -> Render {
     let (w, h) = (intrinsics.width, intrinsics.height);
+    if ground.width != w || ground.height != h || ground.ground_z_m != scene.ground_z_m {
+        tracing::warn!("sim render: background does not fit the camera or scene, rendering a new one");
+        return render(scene, intrinsics, base_from_camera, 0);
+    }
     let n = w as usize * h as usize;
     let camera_from_base = base_from_camera.inverse();
     let prepared: Vec<Prepared<'_>> = scene
         .objects
         .iter()
-        .map(|o| prepare(o, &camera_from_base, intrinsics))
+        .map(|o| prepare(o, base_from_camera, &camera_from_base, intrinsics))
         .collect();
-    let r_bc = base_from_camera.rotation.to_rotation_matrix().into_inner();
-    let origin = base_from_camera.translation.vector;
-    let light = Vector3::from(LIGHT_DIR).normalize();
-
     let mut out = Render {
         width: w,
         height: h,
-        depth_m: vec![0.0; n],
+        depth_m: ground.depth_m.clone(),
         labels: vec![0; n],
-        color: vec![0; n * 3],
+        color: ground.color.clone(),
         projected_pixels: vec![0; prepared.len()],
         visible_pixels: vec![0; prepared.len()],
         truncated: prepared.iter().map(|p| p.truncated).collect(),
     };
-    let mut row_objects: Vec<usize> = Vec::with_capacity(prepared.len());
-    for v in 0..h {
-        row_objects.clear();
-        row_objects.extend(
-            prepared
-                .iter()
-                .enumerate()
-                .filter(|(_, p)| p.rect.is_some_and(|r| v >= r[2] && v <= r[3]))
-                .map(|(i, _)| i),
+    let ctx = Context {
+        prepared: &prepared,
+        intrinsics,
+        light: Vector3::from(LIGHT_DIR).normalize(),
+    };
+    // Bands of rows are independent: render them in parallel and add up the per-object counts.
+    let wu = w as usize;
+    let counts = out
+        .depth_m
+        .par_chunks_mut(BAND_ROWS * wu)
+        .zip(out.labels.par_chunks_mut(BAND_ROWS * wu))
+        .zip(out.color.par_chunks_mut(BAND_ROWS * wu * 3))
+        .enumerate()
+        .map(|(band, ((depth, labels), color))| {
+            let mut counts = vec![(0u32, 0u32); prepared.len()];
+            let v0 = (band * BAND_ROWS) as u32;
+            for (row, v) in (v0..v0 + (depth.len() / wu) as u32).enumerate() {
+                let span = row * wu..(row + 1) * wu;
+                ctx.render_row(
+                    v,
+                    &mut depth[span.clone()],
+                    &mut labels[span.clone()],
+                    &mut color[span.start * 3..span.end * 3],
+                    &mut counts,
+                );
+            }
+            counts
+        })
+        .reduce(
+            || vec![(0u32, 0u32); prepared.len()],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| {
+                    x.0 += y.0;
+                    x.1 += y.1;
+                });
+                a
+            },
         );
-        let y = (v as f64 - intrinsics.cy) / intrinsics.fy;
-        for u in 0..w {
-            let x = (u as f64 - intrinsics.cx) / intrinsics.fx;
-            let dir = r_bc * Vector3::new(x, y, 1.0);
-            let index = v as usize * w as usize + u as usize;
-            // Ground: the plane z = ground_z_m, seen from above.
-            let mut best_t = f64::INFINITY;
-            if dir.z < 0.0 && origin.z > scene.ground_z_m {
-                best_t = (scene.ground_z_m - origin.z) / dir.z;
-            }
-            let mut best: Option<(usize, Vector3<f64>, Point3<f64>)> = None;
-            for &i in &row_objects {
-                let p = &prepared[i];
-                let Some(r) = p.rect else { continue };
-                if u < r[0] || u > r[1] {
-                    continue;
-                }
-                let o_local = Point3::from(p.object_from_base_rot * (origin - p.position_in_base));
-                let d_local = p.object_from_base_rot * dir;
-                if let Some(hit) = p.object.shape.intersect(&p.object.size_m, &o_local, &d_local) {
-                    out.projected_pixels[i] += 1;
-                    if hit.t < best_t {
-                        best_t = hit.t;
-                        best = Some((i, hit.normal, o_local + d_local * hit.t));
-                    }
-                }
-            }
-            let rgb = if !best_t.is_finite() {
-                SKY_RGB
-            } else if let Some((i, normal_local, point_local)) = best {
-                let p = &prepared[i];
-                out.visible_pixels[i] += 1;
-                out.labels[index] = p.object.id as u16;
-                let normal = p.base_from_object_rot * normal_local;
-                let shade = AMBIENT + (1.0 - AMBIENT) * normal.dot(&light).max(0.0);
-                let base = object_albedo(p.object, &point_local);
-                scale_rgb(base, shade * p.tint)
-            } else {
-                let hit = origin + dir * best_t;
-                let shade = AMBIENT + (1.0 - AMBIENT) * light.z;
-                scale_rgb(ground_albedo(hit.x, hit.y, texture_seed), shade)
-            };
-            if best_t.is_finite() {
-                out.depth_m[index] = best_t as f32;
-            }
-            out.color[index * 3..index * 3 + 3].copy_from_slice(&rgb);
-        }
+    for (i, (projected, visible)) in counts.into_iter().enumerate() {
+        out.projected_pixels[i] = projected;
+        out.visible_pixels[i] = visible;
     }
     out
 }
 
-fn prepare<'a>(object: &'a SceneObject, camera_from_base: &Isometry3<f64>, k: &Intrinsics) -> Prepared<'a> {
+/// Rows rendered by one parallel task.
+const BAND_ROWS: usize = 16;
+
+/// Everything a row needs, shared by the parallel tasks.
+struct Context<'a> {
+    prepared: &'a [Prepared<'a>],
+    intrinsics: &'a Intrinsics,
+    light: Vector3<f64>,
+}
+
+impl Context<'_> {
+    /// Casts the pixels of row `v` inside object rectangles over the ground already in the row
+    /// buffers; `counts[i]` gains object i's (projected, visible) pixels of the row.
+    fn render_row(
+        &self,
+        v: u32,
+        depth: &mut [f32],
+        labels: &mut [u16],
+        color: &mut [u8],
+        counts: &mut [(u32, u32)],
+    ) {
+        let k = self.intrinsics;
+        let row_objects: Vec<(usize, [u32; 4])> = self
+            .prepared
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.rect.filter(|r| v >= r[2] && v <= r[3]).map(|r| (i, r)))
+            .collect();
+        let (Some(u_lo), Some(u_hi)) = (
+            row_objects.iter().map(|(_, r)| r[0]).min(),
+            row_objects.iter().map(|(_, r)| r[1]).max(),
+        ) else {
+            return;
+        };
+        let y = (v as f64 - k.cy) / k.fy;
+        for u in u_lo..=u_hi {
+            let d_cam = Vector3::new((u as f64 - k.cx) / k.fx, y, 1.0);
+            let index = u as usize;
+            let ground_z = depth[index];
+            let mut best_t = if ground_z > 0.0 {
+                ground_z as f64
+            } else {
+                f64::INFINITY
+            };
+            let mut best: Option<(usize, Vector3<f64>, Point3<f64>)> = None;
+            for &(i, r) in &row_objects {
+                if u < r[0] || u > r[1] {
+                    continue;
+                }
+                let p = &self.prepared[i];
+                let d_local = p.object_from_camera_rot * d_cam;
+                if let Some(hit) = p
+                    .object
+                    .shape
+                    .intersect(&p.object.size_m, &p.origin_local, &d_local)
+                {
+                    counts[i].0 += 1;
+                    if hit.t < best_t {
+                        best_t = hit.t;
+                        best = Some((i, hit.normal, p.origin_local + d_local * hit.t));
+                    }
+                }
+            }
+            if let Some((i, normal_local, point_local)) = best {
+                let p = &self.prepared[i];
+                counts[i].1 += 1;
+                labels[index] = p.object.id as u16;
+                let normal = p.base_from_object_rot * normal_local;
+                let shade = AMBIENT + (1.0 - AMBIENT) * normal.dot(&self.light).max(0.0);
+                let rgb = scale_rgb(object_albedo(p.object, &point_local), shade * p.tint);
+                depth[index] = best_t as f32;
+                color[index * 3..index * 3 + 3].copy_from_slice(&rgb);
+            }
+        }
+    }
+}
+
+fn prepare<'a>(
+    object: &'a SceneObject,
+    base_from_camera: &Isometry3<f64>,
+    camera_from_base: &Isometry3<f64>,
+    k: &Intrinsics,
+) -> Prepared<'a> {
     let base_from_object_rot = object.base_from_object.rotation.to_rotation_matrix().into_inner();
     let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) =
         (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
@@ -185,11 +332,12 @@ fn prepare<'a>(object: &'a SceneObject, camera_from_base: &Isometry3<f64>, k: &I
             truncated,
         )
     };
+    let object_from_camera = object.base_from_object.inverse() * base_from_camera;
     Prepared {
         object,
-        object_from_base_rot: base_from_object_rot.transpose(),
+        object_from_camera_rot: object_from_camera.rotation.to_rotation_matrix().into_inner(),
         base_from_object_rot,
-        position_in_base: object.base_from_object.translation.vector,
+        origin_local: Point3::from(object_from_camera.translation.vector),
         rect,
         truncated,
         tint: 0.85 + 0.3 * unit_hash(object.id as u64, 0x5eed),
