@@ -29,13 +29,34 @@ fn bench_render(c: &mut Criterion) {
         Err(e) => panic!("default scene with ten objects: {e}"),
     };
     let pose = config.base_from_camera_pose();
-    c.bench_function("sim render 640x480, 10 objects", |b| {
+    c.bench_function("sim render 640x480, 10 objects, ground included", |b| {
         b.iter(|| {
             black_box(render::render(
                 black_box(&scene),
                 &config.intrinsics,
                 &pose,
                 config.seed,
+            ))
+        })
+    });
+    c.bench_function("sim ground alone 640x480", |b| {
+        b.iter(|| {
+            black_box(render::background(
+                &config.intrinsics,
+                &pose,
+                scene.ground_z_m,
+                config.seed,
+            ))
+        })
+    });
+    let ground = render::background(&config.intrinsics, &pose, scene.ground_z_m, config.seed);
+    c.bench_function("sim render 640x480, 10 objects over the cached ground", |b| {
+        b.iter(|| {
+            black_box(render::render_on(
+                &ground,
+                black_box(&scene),
+                &config.intrinsics,
+                &pose,
             ))
         })
     });

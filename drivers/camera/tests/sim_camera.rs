@@ -304,7 +304,7 @@ fn labels_and_depth_agree_with_brute_force_ray_casting_without_noise() {
     let cam = camera(&config);
     let scene = cam.world().lock().expect("world lock").clone();
     let (frame, truth) = capture(&cam);
-    let mut counts = vec![0u32; 11];
+    let mut counts = [0u32; 11];
     for v in 0..truth.height {
         for u in 0..truth.width {
             let i = (v * truth.width + u) as usize;
@@ -586,4 +586,30 @@ fn config_reads_from_json_and_refuses_unknown_keys() {
     let err =
         serde_json::from_str::<SimConfig>(r#"{ "noise": { "baseline": 0.05 } }"#).expect_err("unknown key");
     assert!(err.to_string().contains("baseline"), "{err}");
+}
+
+#[test]
+fn frames_do_not_depend_on_the_number_of_threads() {
+    let config = SimConfig {
+        seed: 6,
+        object_count: 8,
+        realtime: false,
+        ..SimConfig::default()
+    };
+    let frame_with = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool");
+        pool.install(|| {
+            let cam = camera(&config);
+            capture(&cam);
+            capture(&cam)
+        })
+    };
+    let ((f1, t1), (f3, t3)) = (frame_with(1), frame_with(3));
+    assert_eq!(f1.seq, 1);
+    assert_eq!(f1.color, f3.color);
+    assert_eq!(f1.depth, f3.depth);
+    assert_eq!(t1, t3);
 }

@@ -17,11 +17,13 @@
 //! 5. **Range** `min_range_m..=max_range_m` and 1 mm quantisation to u16 (0 = no depth).
 //!
 //! The random draws come from ChaCha8 seeded with the scene seed and stream = frame sequence
-//! number, so frame `seq` of a given config is the same bytes on every run and every machine.
+//! number (each row its own window of the stream), so frame `seq` of a given config is the same
+//! bytes on every run, machine and thread count.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Metres per depth unit of the simulated camera (1 mm, as the D415 default).
@@ -128,10 +130,12 @@ pub fn quantize(depth_m: &[f32]) -> Vec<u16> {
 }
 
 fn quantize_one(z_m: f64) -> u16 {
-    let units = (z_m / DEPTH_SCALE_M as f64).round();
-    if units.is_finite() && units >= 1.0 && units <= u16::MAX as f64 {
+    // Rounds half up by truncating `x + 0.5` (hot; no rounding instruction on baseline x86-64).
+    let units = z_m * 1000.0 + 0.5;
+    if units >= 1.0 && units < u16::MAX as f64 + 1.0 {
         units as u16
     } else {
+        // Also NaN.
         0
     }
 }
@@ -166,28 +170,36 @@ pub fn apply(
             &mut valid,
         );
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(seq);
+    let mut base_rng = ChaCha8Rng::seed_from_u64(seed);
+    base_rng.set_stream(seq);
     let fb = config.depth_fx_px * config.baseline_m;
     let mut out = vec![0u16; exact_m.len()];
-    for (i, (&z, &ok)) in exact_m.iter().zip(&valid).enumerate() {
-        // Draw for every pixel, valid or not, so a change in one pixel's validity does not
-        // shift the noise of all the pixels after it.
-        let noise: f64 = rng.sample(StandardNormal);
-        let drop = rng.random::<f64>() < config.dropout_fraction;
-        if !ok || drop {
-            continue;
+    // Rows in parallel; row v draws from its own window of the stream (2^32 words, far more
+    // than a row uses), so the result does not depend on the number of threads.
+    out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        let mut rng = base_rng.clone();
+        rng.set_word_pos((v as u128) << 32);
+        let start = v * w;
+        for (u, out) in row.iter_mut().enumerate() {
+            // Draw for every pixel, valid or not, so a change in one pixel's validity does not
+            // shift the noise of the pixels after it.
+            let noise: f64 = rng.sample(StandardNormal);
+            let drop = rng.random::<f64>() < config.dropout_fraction;
+            let (z, ok) = (exact_m[start + u], valid[start + u]);
+            if !ok || drop {
+                continue;
+            }
+            let disparity = fb / z as f64 + noise * config.subpixel_px;
+            if disparity <= 0.0 {
+                continue;
+            }
+            let noisy = fb / disparity;
+            if noisy < config.min_range_m || noisy > config.max_range_m {
+                continue;
+            }
+            *out = quantize_one(noisy);
         }
-        let disparity = fb / z as f64 + noise * config.subpixel_px;
-        if disparity <= 0.0 {
-            continue;
-        }
-        let noisy = fb / disparity;
-        if noisy < config.min_range_m || noisy > config.max_range_m {
-            continue;
-        }
-        out[i] = quantize_one(noisy);
-    }
+    });
     out
 }
 

@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
 use super::scene::{LitterClass, Scene, SceneObject};
-use super::shapes::Shape;
+use super::shapes::{Caster, Shape};
 use crate::Intrinsics;
 
 /// Light direction (towards the light) in the base frame, before normalising.
@@ -58,6 +58,7 @@ struct Prepared<'a> {
     rect: Option<[u32; 4]>,
     truncated: bool,
     tint: f64,
+    caster: Caster,
 }
 
 /// The ground alone as a camera sees it: depth and textured colour of every pixel. It depends
@@ -264,11 +265,7 @@ impl Context<'_> {
                 }
                 let p = &self.prepared[i];
                 let d_local = p.object_from_camera_rot * d_cam;
-                if let Some(hit) = p
-                    .object
-                    .shape
-                    .intersect(&p.object.size_m, &p.origin_local, &d_local)
-                {
+                if let Some(hit) = p.caster.entry(&p.origin_local, &d_local) {
                     counts[i].0 += 1;
                     if hit.t < best_t {
                         best_t = hit.t;
@@ -341,6 +338,7 @@ fn prepare<'a>(
         rect,
         truncated,
         tint: 0.85 + 0.3 * unit_hash(object.id as u64, 0x5eed),
+        caster: Caster::new(&object.shape, &object.size_m),
     }
 }
 
@@ -364,9 +362,10 @@ fn object_albedo(object: &SceneObject, p: &Point3<f64>) -> [u8; 3] {
     }
 }
 
-/// Ground colour at a base-frame point: soil-grey with two octaves of value noise and darker
-/// patches, so the ground is textured rather than flat.
+/// Ground colour at a base-frame point: soil-grey with three octaves of value noise (15 cm
+/// patches, 12 mm mottling, 3 mm grain), so the ground is textured rather than flat.
 fn ground_albedo(x: f64, y: f64, seed: u64) -> [u8; 3] {
+    let seed = (seed ^ (seed >> 32)) as u32;
     let coarse = value_noise(x / 0.15, y / 0.15, seed);
     let fine = value_noise(x / 0.012, y / 0.012, seed ^ 0x9e37_79b9);
     let grain = value_noise(x / 0.003, y / 0.003, seed ^ 0x7f4a_7c15);
@@ -375,23 +374,39 @@ fn ground_albedo(x: f64, y: f64, seed: u64) -> [u8; 3] {
 }
 
 fn scale_rgb(rgb: [u8; 3], f: f64) -> [u8; 3] {
-    rgb.map(|c| (c as f64 * f).round().clamp(0.0, 255.0) as u8)
+    // `as u8` saturates (NaN to 0), and adding 0.5 before truncating rounds the positive values.
+    rgb.map(|c| (c as f64 * f + 0.5) as u8)
 }
 
 /// Smooth value noise in `[0, 1]` on the unit integer lattice.
-fn value_noise(x: f64, y: f64, seed: u64) -> f64 {
-    let (xf, yf) = (x.floor(), y.floor());
-    let (ix, iy) = (xf as i64, yf as i64);
+fn value_noise(x: f64, y: f64, seed: u32) -> f64 {
+    // Floor by truncation (baseline x86-64 has no floor instruction; this is hot).
+    let floor = |v: f64| {
+        let t = v as i64;
+        t - i64::from((t as f64) > v)
+    };
+    let (fx, fy) = (floor(x), floor(y));
+    let (xf, yf) = (fx as f64, fy as f64);
+    // Wrapping to 32 bits repeats the pattern every 2^32 cells: far beyond any scene.
+    let (ix, iy) = (fx as u32, fy as u32);
     let smooth = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy) = (smooth(x - xf), smooth(y - yf));
-    let corner = |dx: i64, dy: i64| {
-        let key = ((ix + dx) as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
-            ^ ((iy + dy) as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f);
-        unit_hash(key, seed)
-    };
-    let top = corner(0, 0) + (corner(1, 0) - corner(0, 0)) * sx;
-    let bottom = corner(0, 1) + (corner(1, 1) - corner(0, 1)) * sx;
+    let corner = |dx: u32, dy: u32| lattice_hash(ix.wrapping_add(dx), iy.wrapping_add(dy), seed);
+    let (c00, c10, c01, c11) = (corner(0, 0), corner(1, 0), corner(0, 1), corner(1, 1));
+    let top = c00 + (c10 - c00) * sx;
+    let bottom = c01 + (c11 - c01) * sx;
     top + (bottom - top) * sy
+}
+
+/// A cheap 32-bit hash of a lattice point mapped to `[0, 1)` (multiply–xorshift mixing).
+fn lattice_hash(x: u32, y: u32, seed: u32) -> f64 {
+    let mut h = x.wrapping_mul(0x27d4_eb2d) ^ y.wrapping_mul(0x1656_67b1) ^ seed;
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2c1b_3c6d);
+    h ^= h >> 12;
+    h = h.wrapping_mul(0x297a_2d39);
+    h ^= h >> 15;
+    h as f64 * (1.0 / 4_294_967_296.0)
 }
 
 /// A hash of `(key, seed)` mapped to `[0, 1)` (splitmix64 finaliser).

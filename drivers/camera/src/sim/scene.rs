@@ -307,11 +307,11 @@ impl Footprint {
             .max_by(|&a, &b| r[(2, a)].abs().total_cmp(&r[(2, b)].abs()))
             .unwrap_or(2);
         let mut axes = [Vector2::x(), Vector2::y()];
-        let mut k = 0;
-        for i in (0..3).filter(|&i| i != up) {
+        for (k, i) in (0..3).filter(|&i| i != up).enumerate() {
             let a = Vector2::new(r[(0, i)], r[(1, i)]);
-            axes[k] = if a.norm() > 1e-12 { a.normalize() } else { axes[k] };
-            k += 1;
+            if a.norm() > 1e-12 {
+                axes[k] = a.normalize();
+            }
         }
         let centre = object.base_from_object.translation.vector.xy();
         let mut half = [0.0f64; 2];

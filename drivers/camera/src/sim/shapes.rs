@@ -103,17 +103,7 @@ impl Shape {
         origin: &Point3<f64>,
         dir: &Vector3<f64>,
     ) -> Option<LocalHit> {
-        let half = size_m * 0.5;
-        match self {
-            Shape::Box => box_entry(&half, origin, dir),
-            Shape::Cylinder => RoundPiece::cylinder(-half.z, half.z, 1.0).entry(&half, origin, dir),
-            Shape::Prism { polygon } => prism_entry(polygon, &half, origin, dir),
-            Shape::Bottle { .. } => self
-                .bottle_pieces(&half)
-                .iter()
-                .filter_map(|p| p.entry(&half, origin, dir))
-                .min_by(|a, b| a.t.total_cmp(&b.t)),
-        }
+        Caster::new(self, size_m).entry(origin, dir)
     }
 
     /// True when `p` (object frame) is inside the solid or on its surface.
@@ -231,21 +221,22 @@ fn prism_planes<'a>(
     })
 }
 
-/// Entry into the extruded convex polygon by Cyrus–Beck clipping against its planes.
+/// Entry into the extruded convex polygon by Cyrus–Beck clipping against its side planes
+/// (outward unit normal, offset) and its two caps.
 fn prism_entry(
-    polygon: &[[f64; 2]],
-    half: &Vector3<f64>,
+    planes: &[(Vector3<f64>, f64)],
+    half_z: f64,
     o: &Point3<f64>,
     d: &Vector3<f64>,
 ) -> Option<LocalHit> {
     let caps = [
-        (Vector3::new(0.0, 0.0, 1.0), half.z),
-        (Vector3::new(0.0, 0.0, -1.0), half.z),
+        (Vector3::new(0.0, 0.0, 1.0), half_z),
+        (Vector3::new(0.0, 0.0, -1.0), half_z),
     ];
     let mut t_enter = f64::NEG_INFINITY;
     let mut t_exit = f64::INFINITY;
     let mut normal = Vector3::zeros();
-    for (n, offset) in prism_planes(polygon, half).chain(caps) {
+    for &(n, offset) in planes.iter().chain(caps.iter()) {
         let denom = n.dot(d);
         let dist = offset - n.dot(&o.coords);
         if denom == 0.0 {
@@ -268,6 +259,81 @@ fn prism_entry(
         }
     }
     (t_enter > T_MIN).then_some(LocalHit { t: t_enter, normal })
+}
+
+/// A shape prepared for casting many rays: sizes and planes worked out once. The renderer
+/// keeps one per object; [`Shape::intersect`] builds one per call.
+#[derive(Debug, Clone)]
+pub(crate) struct Caster {
+    half: Vector3<f64>,
+    kind: CasterKind,
+}
+
+#[derive(Debug, Clone)]
+enum CasterKind {
+    Box,
+    Round { pieces: [RoundPiece; 3], count: usize },
+    Prism { planes: Vec<(Vector3<f64>, f64)> },
+}
+
+impl Caster {
+    pub(crate) fn new(shape: &Shape, size_m: &Vector3<f64>) -> Self {
+        let half = size_m * 0.5;
+        let kind = match shape {
+            Shape::Box => CasterKind::Box,
+            Shape::Cylinder => {
+                let piece = RoundPiece::cylinder(-half.z, half.z, 1.0);
+                CasterKind::Round {
+                    pieces: [piece; 3],
+                    count: 1,
+                }
+            }
+            Shape::Bottle { .. } => CasterKind::Round {
+                pieces: shape.bottle_pieces(&half),
+                count: 3,
+            },
+            Shape::Prism { polygon } => CasterKind::Prism {
+                planes: prism_planes(polygon, &half).collect(),
+            },
+        };
+        Self { half, kind }
+    }
+
+    /// See [`Shape::intersect`].
+    pub(crate) fn entry(&self, o: &Point3<f64>, d: &Vector3<f64>) -> Option<LocalHit> {
+        match &self.kind {
+            CasterKind::Box => box_entry(&self.half, o, d),
+            CasterKind::Round { pieces, count } => {
+                // The bounding box rejects most rays of a screen rectangle cheaply.
+                if *count > 1 && !ray_meets_box(&self.half, o, d) {
+                    return None;
+                }
+                pieces[..*count]
+                    .iter()
+                    .filter_map(|p| p.entry(&self.half, o, d))
+                    .min_by(|a, b| a.t.total_cmp(&b.t))
+            }
+            CasterKind::Prism { planes } => prism_entry(planes, self.half.z, o, d),
+        }
+    }
+}
+
+/// True when the ray (`t > 0`) meets the box `[-half, half]` (slab test, no normal).
+fn ray_meets_box(half: &Vector3<f64>, o: &Point3<f64>, d: &Vector3<f64>) -> bool {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for axis in 0..3 {
+        if d[axis] == 0.0 {
+            if o[axis].abs() > half[axis] {
+                return false;
+            }
+            continue;
+        }
+        let inv = 1.0 / d[axis];
+        let (a, b) = ((-half[axis] - o[axis]) * inv, (half[axis] - o[axis]) * inv);
+        t0 = t0.max(a.min(b));
+        t1 = t1.min(a.max(b));
+    }
+    t0 <= t1
 }
 
 /// A convex round piece along z: in coordinates scaled by `(1/half.x, 1/half.y, 1)` its
