@@ -2,7 +2,8 @@
 //! with an 8-bit `depth_preview.png`, and `labels.png` (16-bit instance ids).
 //!
 //! Usage: `cargo run -p pickcell-camera --example sim_snapshot -- OUT_DIR [SEED] [OBJECTS] [preset]`
-//! where `preset` is `near_far` for [`SimPreset::UnoccludedNearFar`].
+//! where the last word is `near_far` for [`SimPreset::UnoccludedNearFar`] or `cluster` for
+//! touching objects in a 0.15 m cluster.
 
 use std::fs::File;
 use std::io::BufWriter;
@@ -37,6 +38,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         SimPreset::Default.config()
     };
+    if args.get(3).map(String::as_str) == Some("cluster") {
+        config.cluster_radius_m = Some(0.15);
+        config.min_gap_m = 0.0;
+    }
     if let Some(seed) = args.get(1) {
         config.seed = seed.parse().map_err(|e| format!("SEED {seed:?}: {e}"))?;
     }

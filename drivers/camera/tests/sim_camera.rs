@@ -559,6 +559,11 @@ fn bad_configs_are_refused_naming_the_key() {
     for key in ["sim.fps", "sim.noise.dropout_fraction", "sim.noise.min_range_m"] {
         assert!(what.contains(key), "{key} missing from {what}");
     }
+    let cluster = SimConfig {
+        cluster_radius_m: Some(-0.1),
+        ..SimConfig::default()
+    };
+    assert!(config_error(&cluster).contains("sim.cluster_radius_m"));
     let too_many = SimConfig {
         object_count: 1000,
         ..SimConfig::default()

@@ -316,3 +316,53 @@ fn touching_is_allowed_with_zero_gap_and_generation_reports_when_objects_do_not_
     let err = crowded.build_scene().expect_err("sixty objects do not fit");
     assert!(err.to_string().contains("sim.object_count = 60"), "{err}");
 }
+
+#[test]
+fn clustered_scenes_gather_objects_round_the_first_without_interpenetration() {
+    let config = SimConfig {
+        seed: 2,
+        object_count: 5,
+        min_gap_m: 0.0,
+        cluster_radius_m: Some(0.15),
+        realtime: false,
+        ..SimConfig::default()
+    };
+    let scene = config.build_scene().expect("five objects fit in the cluster");
+    assert_eq!(scene.objects.len(), 5);
+    let centre = scene.objects[0].base_from_object.translation.vector.xy();
+    for o in &scene.objects {
+        let d = (o.base_from_object.translation.vector.xy() - centre).norm();
+        assert!(
+            d <= 0.15 + 1e-12,
+            "object {} is {d} m from the cluster centre",
+            o.id
+        );
+    }
+    for (i, a) in scene.objects.iter().enumerate() {
+        for b in &scene.objects[i + 1..] {
+            assert_eq!(
+                shared_points(a, b),
+                0,
+                "objects {} and {} interpenetrate",
+                a.id,
+                b.id
+            );
+        }
+    }
+    let spread = SimConfig {
+        cluster_radius_m: None,
+        ..config
+    };
+    let spread = spread.build_scene().expect("fits");
+    let extent = |s: &pickcell_camera::sim::Scene| {
+        let c = s.objects[0].base_from_object.translation.vector.xy();
+        s.objects
+            .iter()
+            .map(|o| (o.base_from_object.translation.vector.xy() - c).norm())
+            .fold(0.0f64, f64::max)
+    };
+    assert!(
+        extent(&spread) > 0.15,
+        "the unclustered scene should spread wider"
+    );
+}

@@ -36,7 +36,9 @@ pub mod shapes;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use std::f64::consts::TAU;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -123,6 +125,11 @@ pub struct SimConfig {
     pub min_gap_m: f64,
     /// Generated objects keep their projected bounding box this many pixels inside the image.
     pub view_margin_px: u32,
+    /// When set, generated objects gather in one cluster: every object's centre lies within
+    /// this radius (metres, on the ground) of the first object's centre, which is placed in
+    /// the middle half of the image. With `min_gap_m = 0`
+    /// this gives touching clutter; objects still never interpenetrate.
+    pub cluster_radius_m: Option<f64>,
     /// An explicit scene instead of `object_count` random objects.
     pub objects: Option<Vec<ObjectSpec>>,
 }
@@ -145,6 +152,7 @@ impl Default for SimConfig {
             realtime: true,
             min_gap_m: 0.02,
             view_margin_px: 10,
+            cluster_radius_m: None,
             objects: None,
         }
     }
@@ -186,6 +194,11 @@ impl SimConfig {
                 "sim.min_gap_m = {} must be finite and not negative",
                 self.min_gap_m
             ));
+        }
+        if let Some(r) = self.cluster_radius_m
+            && !(r.is_finite() && r > 0.0)
+        {
+            problems.push(format!("sim.cluster_radius_m = {r} must be finite and positive"));
         }
         if self.objects.is_none() && self.object_count > MAX_GENERATED_OBJECTS {
             problems.push(format!(
@@ -255,6 +268,7 @@ impl SimConfig {
         let k = &self.intrinsics;
         let m = self.view_margin_px as f64;
         let mut footprints: Vec<Footprint> = Vec::new();
+        let mut cluster_centre: Option<Vector2<f64>> = None;
         for n in 0..self.object_count {
             let mut placed = false;
             // An object too large for the free space left is drawn again (new class and size).
@@ -262,16 +276,31 @@ impl SimConfig {
                 let class = LitterClass::ALL[rng.random_range(0..LitterClass::ALL.len())];
                 let (shape, size, rest) = scene::random_object(&mut rng, class);
                 for _ in 0..PLACEMENT_ATTEMPTS {
-                    let u = rng.random_range(m..k.width as f64 - m);
-                    let v = rng.random_range(m..k.height as f64 - m);
                     let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-                    let dir =
-                        base_from_camera.rotation * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
-                    let origin = base_from_camera.translation.vector;
-                    if dir.z >= 0.0 {
-                        continue;
-                    }
-                    let ground = origin + dir * ((self.ground_z_m - origin.z) / dir.z);
+                    let ground = match (self.cluster_radius_m, cluster_centre) {
+                        (Some(radius), Some(centre)) => {
+                            // Uniform over the disc around the first object.
+                            let (r, a) = (radius * rng.random::<f64>().sqrt(), rng.random_range(0.0..TAU));
+                            centre + Vector2::new(r * a.cos(), r * a.sin())
+                        }
+                        (cluster, _) => {
+                            // A cluster's first object goes in the middle half of the image, so
+                            // the cluster round it stays in view.
+                            let (mu, mv) = match cluster {
+                                Some(_) => (k.width as f64 * 0.25, k.height as f64 * 0.25),
+                                None => (m, m),
+                            };
+                            let u = rng.random_range(mu..k.width as f64 - mu);
+                            let v = rng.random_range(mv..k.height as f64 - mv);
+                            let dir = base_from_camera.rotation
+                                * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+                            let origin = base_from_camera.translation.vector;
+                            if dir.z >= 0.0 {
+                                continue;
+                            }
+                            (origin + dir * ((self.ground_z_m - origin.z) / dir.z)).xy()
+                        }
+                    };
                     let object = SceneObject {
                         id: n as u32 + 1,
                         class,
@@ -293,6 +322,7 @@ impl SimConfig {
                         continue;
                     }
                     footprints.push(footprint);
+                    cluster_centre.get_or_insert(ground);
                     scene
                         .insert(object)
                         .map_err(|e| CameraError::Config(format!("sim: generated object {}: {e}", n + 1)))?;
@@ -303,7 +333,7 @@ impl SimConfig {
             if !placed {
                 return Err(CameraError::Config(format!(
                     "sim.object_count = {}: only {n} objects fit in the view {} m apart; \
-                     lower object_count or min_gap_m, or raise the camera",
+                     lower object_count or min_gap_m, raise cluster_radius_m or the camera",
                     self.object_count, self.min_gap_m
                 )));
             }
@@ -367,7 +397,11 @@ impl SimPreset {
                                 x_m: g.x,
                                 y_m: g.y,
                                 yaw_rad,
-                                rest: None,
+                                rest: Some(if class == LitterClass::Box || class == LitterClass::Crumpled {
+                                    Rest::Upright
+                                } else {
+                                    Rest::OnSide
+                                }),
                             }
                         })
                         .collect(),
@@ -473,6 +507,13 @@ impl SimCamera {
     /// scene fields (`objects`, `object_count`, `ground_z_m`) are not used.
     pub fn with_world(config: &SimConfig, world: SimWorld) -> Result<Self, CameraError> {
         config.validate()?;
+        let ground_z_m = world.lock().unwrap_or_else(|p| p.into_inner()).ground_z_m;
+        if config.base_from_camera[2] <= ground_z_m {
+            return Err(CameraError::Config(format!(
+                "sim.base_from_camera[2] = {} m puts the camera at or below the shared world's ground ({ground_z_m} m)",
+                config.base_from_camera[2]
+            )));
+        }
         Ok(Self {
             config: config.clone(),
             base_from_camera: config.base_from_camera_pose(),
