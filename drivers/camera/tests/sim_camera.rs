@@ -618,3 +618,119 @@ fn frames_do_not_depend_on_the_number_of_threads() {
     assert_eq!(f1.depth, f3.depth);
     assert_eq!(t1, t3);
 }
+
+#[test]
+fn rendering_over_a_cached_ground_equals_rendering_from_scratch() {
+    use pickcell_camera::sim::render;
+    let config = exact(SimConfig {
+        seed: 8,
+        object_count: 7,
+        ..SimConfig::default()
+    });
+    let scene = config.build_scene().expect("fits");
+    let pose = config.base_from_camera_pose();
+    let ground = render::background(&config.intrinsics, &pose, scene.ground_z_m, config.seed);
+    let fresh = render::render(&scene, &config.intrinsics, &pose, config.seed);
+    assert_eq!(
+        render::render_on(&ground, &scene, &config.intrinsics, &pose),
+        fresh
+    );
+    // The ground layer is the scene without objects.
+    let empty = pickcell_camera::sim::Scene::new(scene.ground_z_m);
+    let bare = render::render_on(&ground, &empty, &config.intrinsics, &pose);
+    assert_eq!((bare.depth_m, bare.color), (ground.depth_m, ground.color));
+}
+
+#[test]
+fn an_object_across_the_border_is_flagged_truncated() {
+    let config = exact(SimConfig {
+        base_from_camera: straight_down(0.7),
+        objects: Some(vec![
+            ObjectSpec {
+                class: LitterClass::Box,
+                size_m: Some([0.1, 0.1, 0.05]),
+                // Image half-width at the ground: 320 / 615 · 0.7 = 0.364 m.
+                x_m: 0.36,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+                rest: None,
+            },
+            ObjectSpec {
+                class: LitterClass::Box,
+                size_m: Some([0.1, 0.1, 0.05]),
+                x_m: 0.0,
+                y_m: 0.0,
+                yaw_rad: 0.0,
+                rest: None,
+            },
+        ]),
+        ..SimConfig::default()
+    });
+    let (_, truth) = capture(&camera(&config));
+    let (edge, middle) = (
+        truth.object(1).expect("edge box"),
+        truth.object(2).expect("middle box"),
+    );
+    assert!(edge.truncated && edge.visible_pixels > 0);
+    assert!(!middle.truncated);
+    // Cut in half by the border: about half the pixels of the whole box in the middle.
+    let ratio = edge.projected_pixels as f64 / middle.projected_pixels as f64;
+    assert!((0.3..0.7).contains(&ratio), "{ratio}");
+}
+
+#[test]
+fn the_colour_image_is_textured_and_tells_classes_apart() {
+    let config = exact(SimPreset::UnoccludedNearFar.config());
+    let (frame, truth) = capture(&camera(&config));
+    let rgb = |i: usize| {
+        let p = &frame.color.data[i * 3..i * 3 + 3];
+        [p[0] as f64, p[1] as f64, p[2] as f64]
+    };
+    // Ground: not flat, its grey level spreads by more than 5 of 255.
+    let ground: Vec<f64> = (0..truth.labels.len())
+        .filter(|&i| truth.labels[i] == 0)
+        .map(|i| rgb(i).iter().sum::<f64>() / 3.0)
+        .collect();
+    let mean = ground.iter().sum::<f64>() / ground.len() as f64;
+    let std = (ground.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / ground.len() as f64).sqrt();
+    assert!(std > 5.0, "ground grey std {std}");
+    // Each object's mean colour differs from the ground's and from every other object's.
+    let mean_rgb = |id: u16| {
+        let pixels: Vec<[f64; 3]> = (0..truth.labels.len())
+            .filter(|&i| truth.labels[i] == id)
+            .map(rgb)
+            .collect();
+        let n = pixels.len() as f64;
+        [0, 1, 2].map(|c| pixels.iter().map(|p| p[c]).sum::<f64>() / n)
+    };
+    let means: Vec<[f64; 3]> = (0..=5).map(mean_rgb).collect();
+    for a in 0..means.len() {
+        for b in a + 1..means.len() {
+            let d = (0..3)
+                .map(|c| (means[a][c] - means[b][c]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(
+                d > 20.0,
+                "labels {a} and {b} look alike: {:?} vs {:?}",
+                means[a],
+                means[b]
+            );
+        }
+    }
+}
+
+#[test]
+fn a_simulated_gripper_can_find_the_object_under_its_fingers() {
+    let config = exact(SimPreset::UnoccludedNearFar.config());
+    let cam = camera(&config);
+    let world = cam.world();
+    let mut scene = world.lock().expect("world lock");
+    let target = scene.objects[2].clone();
+    let centre = nalgebra::Point3::from(target.base_from_object.translation.vector);
+    assert_eq!(scene.objects_containing(&centre), vec![target.id]);
+    let above = centre + Vector3::new(0.0, 0.0, 0.5);
+    assert!(scene.objects_containing(&above).is_empty());
+    assert!(scene.remove_object(target.id).is_some());
+    assert!(scene.objects_containing(&centre).is_empty());
+}
