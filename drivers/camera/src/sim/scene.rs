@@ -3,8 +3,9 @@
 //! [`Scene`] is plain data that both the simulated camera and (in round 2) the simulated arm
 //! hold through a [`SimWorld`] handle: when the gripper takes an object away, the next frame no
 //! longer shows it. The world frame is the robot base frame: z up, the ground is the plane
-//! `z = ground_z_m`. This module also builds random scenes from a seed (see
-//! [`generate_objects`]).
+//! `z = ground_z_m`. This module also draws random litter objects ([`random_object`]) and
+//! their resting poses ([`resting_pose`]); [`crate::sim::SimConfig::build_scene`] places them
+//! in the camera's view.
 
 use std::sync::{Arc, Mutex};
 
