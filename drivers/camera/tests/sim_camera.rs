@@ -734,3 +734,21 @@ fn a_simulated_gripper_can_find_the_object_under_its_fingers() {
     assert!(scene.remove_object(target.id).is_some());
     assert!(scene.objects_containing(&centre).is_empty());
 }
+
+#[test]
+fn the_toml_example_in_the_module_docs_is_a_valid_config() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/src/sim/mod.rs");
+    let source = std::fs::read_to_string(path).expect("module source");
+    let example: String = source
+        .lines()
+        .skip_while(|l| l.trim() != "//! ```toml")
+        .skip(1)
+        .take_while(|l| l.trim() != "//! ```")
+        .map(|l| format!("{}\n", l.trim_start_matches("//!").trim_start()))
+        .collect();
+    assert!(example.contains("[[objects]]"), "example not found in {path}");
+    let config: SimConfig = toml::from_str(&example).expect("the documented TOML parses");
+    assert_eq!(config.objects.as_ref().map(Vec::len), Some(1));
+    assert_eq!(config.base_from_camera[3], 2.8798);
+    config.validate().expect("and is valid");
+}

@@ -11,6 +11,34 @@
 //! handle ([`SimCamera::world`]); the camera re-renders only when the scene changed and draws
 //! fresh noise for every frame.
 //!
+//! # Config
+//!
+//! [`SimConfig`] is serde with `deny_unknown_fields`; every field has a default. In TOML:
+//!
+//! ```toml
+//! seed = 1
+//! object_count = 8              # random objects when `objects` is absent
+//! ground_z_m = 0.0              # base frame, z up
+//! base_from_camera = [0.45, 0.15, 0.7, 2.8798, 0.0, 0.0]   # UR pose vector of the optical frame
+//! fps = 30.0
+//! realtime = true               # capture() waits for each frame's time
+//! min_gap_m = 0.02              # 0: generated objects may touch
+//! view_margin_px = 10
+//! # cluster_radius_m = 0.15     # gather generated objects round the first
+//! intrinsics = { width = 640, height = 480, fx = 615.0, fy = 615.0, cx = 320.0, cy = 240.0 }
+//! [noise]                       # see `NoiseConfig`; enabled = false gives exact depth
+//! enabled = true
+//! [[objects]]                   # optional explicit scene
+//! class = "bottle"              # can | flattened_can | bottle | box | crumpled
+//! x_m = 0.45
+//! y_m = 0.0
+//! yaw_rad = 0.3
+//! size_m = [0.065, 0.065, 0.23] # optional, random in the class range otherwise
+//! rest = "on_side"              # optional: upright | on_side
+//! ```
+//!
+//! # Example
+//!
 //! ```
 //! use pickcell_camera::Camera;
 //! use pickcell_camera::sim::{SimCamera, SimConfig};
@@ -491,7 +519,8 @@ pub struct SimCamera {
     config: SimConfig,
     base_from_camera: Isometry3<f64>,
     world: SimWorld,
-    /// Held by the one capture thread for the length of a frame; `stats()` waits for it.
+    /// Held while a frame is rendered and its noise drawn (milliseconds), not while `capture`
+    /// waits for the frame time; `stats()` takes it briefly.
     state: Mutex<State>,
     started: Instant,
 }
@@ -552,17 +581,21 @@ impl SimCamera {
     }
 
     fn next_frame(&self) -> (Frame, Scene, Arc<Render>) {
-        let mut state = self.state();
-        let seq = state.next_seq;
-        state.next_seq += 1;
+        let seq = {
+            let mut state = self.state();
+            state.next_seq += 1;
+            state.next_seq - 1
+        };
         let device_time = Duration::from_secs_f64(seq as f64 / self.config.fps);
         if self.config.realtime {
+            // Not holding the state lock, so `stats()` answers while capture waits.
             let due = self.started + device_time;
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
             }
         }
+        let mut state = self.state();
         let scene = self.world.lock().unwrap_or_else(|p| p.into_inner()).clone();
         let picture = match &state.cache {
             Some((cached, picture)) if *cached == scene => Arc::clone(picture),
