@@ -752,3 +752,38 @@ fn the_toml_example_in_the_module_docs_is_a_valid_config() {
     assert_eq!(config.base_from_camera[3], 2.8798);
     config.validate().expect("and is valid");
 }
+
+#[test]
+fn truth_masks_and_boxes_match_the_labelled_depth() {
+    // Deprojected pixels of each object's mask (exact depth) lie inside its true box, and the
+    // mask has the visible pixel count.
+    let config = exact(SimPreset::UnoccludedNearFar.config());
+    let (frame, truth) = capture(&camera(&config));
+    let k = frame.intrinsics;
+    for o in &truth.objects {
+        let mask = truth.mask_of(o.id);
+        assert_eq!(mask.iter().filter(|m| **m).count() as u32, o.visible_pixels);
+        let corners = o.corners_in_camera();
+        let centre = corners.iter().fold(Vector3::zeros(), |s, c| s + c.coords) / 8.0;
+        assert!((centre - o.camera_from_object.translation.vector).norm() < 1e-12);
+        let object_from_camera = o.camera_from_object.inverse();
+        for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+            let (u, v) = ((i % k.width as usize) as f64, (i / k.width as usize) as f64);
+            let z = truth.depth_exact_m[i] as f64;
+            let p = Point3::new(z * (u - k.cx) / k.fx, z * (v - k.cy) / k.fy, z);
+            let local = object_from_camera * p;
+            let margin = Vector3::repeat(1e-5);
+            assert!(
+                local
+                    .coords
+                    .abs()
+                    .iter()
+                    .zip((o.size_m * 0.5 + margin).iter())
+                    .all(|(a, h)| a <= h),
+                "object {} pixel {i} deprojects outside its box: {local:?}",
+                o.id
+            );
+        }
+    }
+    assert!(truth.mask_of(999).iter().all(|m| !m));
+}

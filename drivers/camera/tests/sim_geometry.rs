@@ -366,3 +366,40 @@ fn clustered_scenes_gather_objects_round_the_first_without_interpenetration() {
         "the unclustered scene should spread wider"
     );
 }
+
+#[test]
+fn scenes_round_trip_through_json() {
+    let scene = SimConfig {
+        seed: 4,
+        object_count: 6,
+        realtime: false,
+        ..SimConfig::default()
+    }
+    .build_scene()
+    .expect("fits");
+    let text = serde_json::to_string(&scene).expect("serialises");
+    let back: pickcell_camera::sim::Scene = serde_json::from_str(&text).expect("reads back");
+    assert_eq!(back.objects.len(), scene.objects.len());
+    for (a, b) in back.objects.iter().zip(&scene.objects) {
+        assert_eq!((a.id, a.class), (b.id, b.class));
+        // serde_json's default float parsing may differ from the written value by one ulp.
+        match (&a.shape, &b.shape) {
+            (Shape::Prism { polygon: pa }, Shape::Prism { polygon: pb }) => {
+                assert_eq!(pa.len(), pb.len());
+                for (va, vb) in pa.iter().zip(pb) {
+                    assert!((va[0] - vb[0]).abs() < 1e-15 && (va[1] - vb[1]).abs() < 1e-15);
+                }
+            }
+            (Shape::Bottle { neck_ratio: na, .. }, Shape::Bottle { neck_ratio: nb, .. }) => {
+                assert!((na - nb).abs() < 1e-15)
+            }
+            (sa, sb) => assert_eq!(sa, sb),
+        }
+        assert!((a.size_m - b.size_m).norm() < 1e-15);
+        assert!((a.base_from_object.to_homogeneous() - b.base_from_object.to_homogeneous()).norm() < 1e-12);
+    }
+    let bad = r#"{ "ground_z_m": 0.0, "objects": [ { "id": 1, "class": "can", "shape": { "kind": "cone" },
+                   "base_from_object": { "rotation": [0, 0, 0, 1], "translation": [0, 0, 0] }, "size_m": [0.1, 0.1, 0.1] } ] }"#;
+    let err = serde_json::from_str::<pickcell_camera::sim::Scene>(bad).expect_err("unknown shape kind");
+    assert!(err.to_string().contains("cone"), "{err}");
+}

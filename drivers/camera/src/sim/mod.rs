@@ -66,7 +66,7 @@ use std::time::{Duration, Instant};
 
 use std::f64::consts::TAU;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -489,7 +489,30 @@ pub struct GroundTruth {
     pub objects: Vec<ObjectTruth>,
 }
 
+impl ObjectTruth {
+    /// The eight corners of the object's bounding box (its true oriented box), camera optical
+    /// frame, metres.
+    pub fn corners_in_camera(&self) -> [Point3<f64>; 8] {
+        let h = self.size_m * 0.5;
+        std::array::from_fn(|i| {
+            let local = Point3::new(
+                if i & 1 == 0 { -h.x } else { h.x },
+                if i & 2 == 0 { -h.y } else { h.y },
+                if i & 4 == 0 { -h.z } else { h.z },
+            );
+            self.camera_from_object * local
+        })
+    }
+}
+
 impl GroundTruth {
+    /// A full-frame flag image (`width * height`, row-major) of the pixels where the object
+    /// with this id is visible; all false for an unknown id. Feed it to a mask type such as
+    /// the perception crate's `Mask::from_full`.
+    pub fn mask_of(&self, id: u32) -> Vec<bool> {
+        self.labels.iter().map(|&l| u32::from(l) == id).collect()
+    }
+
     /// The truth about the object with this id.
     pub fn object(&self, id: u32) -> Option<&ObjectTruth> {
         self.objects.iter().find(|o| o.id == id)
