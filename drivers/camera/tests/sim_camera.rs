@@ -787,3 +787,38 @@ fn truth_masks_and_boxes_match_the_labelled_depth() {
     }
     assert!(truth.mask_of(999).iter().all(|m| !m));
 }
+
+#[test]
+fn a_slanted_empty_ground_has_no_holes() {
+    // Depth changes smoothly along rows and columns; neither the stereo shadow nor the edge
+    // band may fire on it (regression guard for the half-pixel slack and the jump threshold).
+    let tilt = nalgebra::UnitQuaternion::from_euler_angles(PI - 0.6, 0.4, 0.2);
+    let r = tilt.scaled_axis();
+    let config = SimConfig {
+        base_from_camera: [0.3, 0.2, 0.7, r.x, r.y, r.z],
+        objects: Some(Vec::new()),
+        noise: NoiseConfig {
+            dropout_fraction: 0.0,
+            ..NoiseConfig::default()
+        },
+        realtime: false,
+        ..SimConfig::default()
+    };
+    let (frame, truth) = capture(&camera(&config));
+    let span = truth
+        .depth_exact_m
+        .iter()
+        .fold((f32::INFINITY, 0.0f32), |(lo, hi), z| (lo.min(*z), hi.max(*z)));
+    assert!(
+        span.1 - span.0 > 0.4,
+        "the ground should be strongly slanted: {span:?}"
+    );
+    let holes = frame
+        .depth
+        .data
+        .iter()
+        .zip(&truth.depth_exact_m)
+        .filter(|(d, e)| **d == 0 && **e > 0.0)
+        .count();
+    assert_eq!(holes, 0);
+}

@@ -97,7 +97,9 @@ impl SceneObject {
 pub struct Scene {
     /// Height of the ground plane in the base frame, metres.
     pub ground_z_m: f64,
-    /// The objects, in no particular order; ids are unique.
+    /// The objects, in no particular order; ids are unique. Edit through [`Scene::add_object`]
+    /// and [`Scene::insert`] to have ids, shapes and poses checked: the renderer draws what is
+    /// here as it is (an id above 65535 would alias in the u16 label image).
     pub objects: Vec<SceneObject>,
 }
 
