@@ -11,6 +11,34 @@
 //! handle ([`SimCamera::world`]); the camera re-renders only when the scene changed and draws
 //! fresh noise for every frame.
 //!
+//! # Config
+//!
+//! [`SimConfig`] is serde with `deny_unknown_fields`; every field has a default. In TOML:
+//!
+//! ```toml
+//! seed = 1
+//! object_count = 8              # random objects when `objects` is absent
+//! ground_z_m = 0.0              # base frame, z up
+//! base_from_camera = [0.45, 0.15, 0.7, 2.8798, 0.0, 0.0]   # UR pose vector of the optical frame
+//! fps = 30.0
+//! realtime = true               # capture() waits for each frame's time
+//! min_gap_m = 0.02              # 0: generated objects may touch
+//! view_margin_px = 10
+//! # cluster_radius_m = 0.15     # gather generated objects round the first
+//! intrinsics = { width = 640, height = 480, fx = 615.0, fy = 615.0, cx = 320.0, cy = 240.0 }
+//! [noise]                       # see `NoiseConfig`; enabled = false gives exact depth
+//! enabled = true
+//! [[objects]]                   # optional explicit scene
+//! class = "bottle"              # can | flattened_can | bottle | box | crumpled
+//! x_m = 0.45
+//! y_m = 0.0
+//! yaw_rad = 0.3
+//! size_m = [0.065, 0.065, 0.23] # optional, random in the class range otherwise
+//! rest = "on_side"              # optional: upright | on_side
+//! ```
+//!
+//! # Example
+//!
 //! ```
 //! use pickcell_camera::Camera;
 //! use pickcell_camera::sim::{SimCamera, SimConfig};
@@ -36,7 +64,9 @@ pub mod shapes;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use std::f64::consts::TAU;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -123,6 +153,11 @@ pub struct SimConfig {
     pub min_gap_m: f64,
     /// Generated objects keep their projected bounding box this many pixels inside the image.
     pub view_margin_px: u32,
+    /// When set, generated objects gather in one cluster: every object's centre lies within
+    /// this radius (metres, on the ground) of the first object's centre, which is placed in
+    /// the middle half of the image. With `min_gap_m = 0`
+    /// this gives touching clutter; objects still never interpenetrate.
+    pub cluster_radius_m: Option<f64>,
     /// An explicit scene instead of `object_count` random objects.
     pub objects: Option<Vec<ObjectSpec>>,
 }
@@ -145,6 +180,7 @@ impl Default for SimConfig {
             realtime: true,
             min_gap_m: 0.02,
             view_margin_px: 10,
+            cluster_radius_m: None,
             objects: None,
         }
     }
@@ -152,8 +188,10 @@ impl Default for SimConfig {
 
 /// Most objects a generated scene may ask for.
 const MAX_GENERATED_OBJECTS: usize = 200;
-/// Placement attempts per generated object before giving up.
-const PLACEMENT_ATTEMPTS: usize = 400;
+/// Placement attempts per draw of a generated object.
+const PLACEMENT_ATTEMPTS: usize = 200;
+/// Draws (class and size) per generated object before generation gives up.
+const OBJECT_DRAWS: usize = 8;
 
 impl SimConfig {
     /// Checks every field and cross-field rule; the error lists every problem, each naming its
@@ -184,6 +222,11 @@ impl SimConfig {
                 "sim.min_gap_m = {} must be finite and not negative",
                 self.min_gap_m
             ));
+        }
+        if let Some(r) = self.cluster_radius_m
+            && !(r.is_finite() && r > 0.0)
+        {
+            problems.push(format!("sim.cluster_radius_m = {r} must be finite and positive"));
         }
         if self.objects.is_none() && self.object_count > MAX_GENERATED_OBJECTS {
             problems.push(format!(
@@ -253,51 +296,72 @@ impl SimConfig {
         let k = &self.intrinsics;
         let m = self.view_margin_px as f64;
         let mut footprints: Vec<Footprint> = Vec::new();
+        let mut cluster_centre: Option<Vector2<f64>> = None;
         for n in 0..self.object_count {
-            let class = LitterClass::ALL[rng.random_range(0..LitterClass::ALL.len())];
-            let (shape, size, rest) = scene::random_object(&mut rng, class);
             let mut placed = false;
-            for _ in 0..PLACEMENT_ATTEMPTS {
-                let u = rng.random_range(m..k.width as f64 - m);
-                let v = rng.random_range(m..k.height as f64 - m);
-                let yaw = rng.random_range(0.0..std::f64::consts::TAU);
-                let dir = base_from_camera.rotation * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
-                let origin = base_from_camera.translation.vector;
-                if dir.z >= 0.0 {
-                    continue;
+            // An object too large for the free space left is drawn again (new class and size).
+            'draws: for _ in 0..OBJECT_DRAWS {
+                let class = LitterClass::ALL[rng.random_range(0..LitterClass::ALL.len())];
+                let (shape, size, rest) = scene::random_object(&mut rng, class);
+                for _ in 0..PLACEMENT_ATTEMPTS {
+                    let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+                    let ground = match (self.cluster_radius_m, cluster_centre) {
+                        (Some(radius), Some(centre)) => {
+                            // Uniform over the disc around the first object.
+                            let (r, a) = (radius * rng.random::<f64>().sqrt(), rng.random_range(0.0..TAU));
+                            centre + Vector2::new(r * a.cos(), r * a.sin())
+                        }
+                        (cluster, _) => {
+                            // A cluster's first object goes in the middle half of the image, so
+                            // the cluster round it stays in view.
+                            let (mu, mv) = match cluster {
+                                Some(_) => (k.width as f64 * 0.25, k.height as f64 * 0.25),
+                                None => (m, m),
+                            };
+                            let u = rng.random_range(mu..k.width as f64 - mu);
+                            let v = rng.random_range(mv..k.height as f64 - mv);
+                            let dir = base_from_camera.rotation
+                                * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+                            let origin = base_from_camera.translation.vector;
+                            if dir.z >= 0.0 {
+                                continue;
+                            }
+                            (origin + dir * ((self.ground_z_m - origin.z) / dir.z)).xy()
+                        }
+                    };
+                    let object = SceneObject {
+                        id: n as u32 + 1,
+                        class,
+                        shape: shape.clone(),
+                        base_from_object: resting_pose(rest, &size, ground.x, ground.y, yaw, self.ground_z_m),
+                        size_m: size,
+                    };
+                    let in_view = object.corners_in_base().iter().all(|c| {
+                        let c = camera_from_base * c;
+                        let (pu, pv) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+                        c.z > 0.0
+                            && pu >= m
+                            && pv >= m
+                            && pu <= k.width as f64 - 1.0 - m
+                            && pv <= k.height as f64 - 1.0 - m
+                    });
+                    let footprint = Footprint::of(&object);
+                    if !in_view || footprints.iter().any(|f| f.overlaps(&footprint, self.min_gap_m)) {
+                        continue;
+                    }
+                    footprints.push(footprint);
+                    cluster_centre.get_or_insert(ground);
+                    scene
+                        .insert(object)
+                        .map_err(|e| CameraError::Config(format!("sim: generated object {}: {e}", n + 1)))?;
+                    placed = true;
+                    break 'draws;
                 }
-                let ground = origin + dir * ((self.ground_z_m - origin.z) / dir.z);
-                let object = SceneObject {
-                    id: n as u32 + 1,
-                    class,
-                    shape: shape.clone(),
-                    base_from_object: resting_pose(rest, &size, ground.x, ground.y, yaw, self.ground_z_m),
-                    size_m: size,
-                };
-                let in_view = object.corners_in_base().iter().all(|c| {
-                    let c = camera_from_base * c;
-                    let (pu, pv) = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
-                    c.z > 0.0
-                        && pu >= m
-                        && pv >= m
-                        && pu <= k.width as f64 - 1.0 - m
-                        && pv <= k.height as f64 - 1.0 - m
-                });
-                let footprint = Footprint::of(&object);
-                if !in_view || footprints.iter().any(|f| f.overlaps(&footprint, self.min_gap_m)) {
-                    continue;
-                }
-                footprints.push(footprint);
-                scene
-                    .insert(object)
-                    .map_err(|e| CameraError::Config(format!("sim: generated object {}: {e}", n + 1)))?;
-                placed = true;
-                break;
             }
             if !placed {
                 return Err(CameraError::Config(format!(
                     "sim.object_count = {}: only {n} objects fit in the view {} m apart; \
-                     lower object_count or min_gap_m, or raise the camera",
+                     lower object_count or min_gap_m, raise cluster_radius_m or the camera",
                     self.object_count, self.min_gap_m
                 )));
             }
@@ -361,7 +425,11 @@ impl SimPreset {
                                 x_m: g.x,
                                 y_m: g.y,
                                 yaw_rad,
-                                rest: None,
+                                rest: Some(if class == LitterClass::Box || class == LitterClass::Crumpled {
+                                    Rest::Upright
+                                } else {
+                                    Rest::OnSide
+                                }),
                             }
                         })
                         .collect(),
@@ -421,7 +489,30 @@ pub struct GroundTruth {
     pub objects: Vec<ObjectTruth>,
 }
 
+impl ObjectTruth {
+    /// The eight corners of the object's bounding box (its true oriented box), camera optical
+    /// frame, metres.
+    pub fn corners_in_camera(&self) -> [Point3<f64>; 8] {
+        let h = self.size_m * 0.5;
+        std::array::from_fn(|i| {
+            let local = Point3::new(
+                if i & 1 == 0 { -h.x } else { h.x },
+                if i & 2 == 0 { -h.y } else { h.y },
+                if i & 4 == 0 { -h.z } else { h.z },
+            );
+            self.camera_from_object * local
+        })
+    }
+}
+
 impl GroundTruth {
+    /// A full-frame flag image (`width * height`, row-major) of the pixels where the object
+    /// with this id is visible; all false for an unknown id. Feed it to a mask type such as
+    /// the perception crate's `Mask::from_full`.
+    pub fn mask_of(&self, id: u32) -> Vec<bool> {
+        self.labels.iter().map(|&l| u32::from(l) == id).collect()
+    }
+
     /// The truth about the object with this id.
     pub fn object(&self, id: u32) -> Option<&ObjectTruth> {
         self.objects.iter().find(|o| o.id == id)
@@ -440,6 +531,8 @@ struct State {
     next_seq: u64,
     /// The last scene rendered and its picture; re-rendered when the world differs.
     cache: Option<(Scene, Arc<Render>)>,
+    /// The ground as this camera sees it, for the last ground height rendered.
+    background: Option<render::Background>,
     stats: CameraStats,
 }
 
@@ -449,7 +542,8 @@ pub struct SimCamera {
     config: SimConfig,
     base_from_camera: Isometry3<f64>,
     world: SimWorld,
-    /// Held by the one capture thread for the length of a frame; `stats()` waits for it.
+    /// Held while a frame is rendered and its noise drawn (milliseconds), not while `capture`
+    /// waits for the frame time; `stats()` takes it briefly.
     state: Mutex<State>,
     started: Instant,
 }
@@ -465,6 +559,13 @@ impl SimCamera {
     /// scene fields (`objects`, `object_count`, `ground_z_m`) are not used.
     pub fn with_world(config: &SimConfig, world: SimWorld) -> Result<Self, CameraError> {
         config.validate()?;
+        let ground_z_m = world.lock().unwrap_or_else(|p| p.into_inner()).ground_z_m;
+        if config.base_from_camera[2] <= ground_z_m {
+            return Err(CameraError::Config(format!(
+                "sim.base_from_camera[2] = {} m puts the camera at or below the shared world's ground ({ground_z_m} m)",
+                config.base_from_camera[2]
+            )));
+        }
         Ok(Self {
             config: config.clone(),
             base_from_camera: config.base_from_camera_pose(),
@@ -503,27 +604,32 @@ impl SimCamera {
     }
 
     fn next_frame(&self) -> (Frame, Scene, Arc<Render>) {
-        let mut state = self.state();
-        let seq = state.next_seq;
-        state.next_seq += 1;
+        let seq = {
+            let mut state = self.state();
+            state.next_seq += 1;
+            state.next_seq - 1
+        };
         let device_time = Duration::from_secs_f64(seq as f64 / self.config.fps);
         if self.config.realtime {
+            // Not holding the state lock, so `stats()` answers while capture waits.
             let due = self.started + device_time;
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
             }
         }
+        let mut state = self.state();
         let scene = self.world.lock().unwrap_or_else(|p| p.into_inner()).clone();
         let picture = match &state.cache {
             Some((cached, picture)) if *cached == scene => Arc::clone(picture),
             _ => {
-                let picture = Arc::new(render::render(
-                    &scene,
-                    &self.config.intrinsics,
-                    &self.base_from_camera,
-                    self.config.seed,
-                ));
+                let k = &self.config.intrinsics;
+                let ground = match state.background.take() {
+                    Some(ground) if ground.ground_z_m == scene.ground_z_m => ground,
+                    _ => render::background(k, &self.base_from_camera, scene.ground_z_m, self.config.seed),
+                };
+                let picture = Arc::new(render::render_on(&ground, &scene, k, &self.base_from_camera));
+                state.background = Some(ground);
                 tracing::debug!(
                     seq,
                     objects = scene.objects.len(),

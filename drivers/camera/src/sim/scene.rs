@@ -3,8 +3,9 @@
 //! [`Scene`] is plain data that both the simulated camera and (in round 2) the simulated arm
 //! hold through a [`SimWorld`] handle: when the gripper takes an object away, the next frame no
 //! longer shows it. The world frame is the robot base frame: z up, the ground is the plane
-//! `z = ground_z_m`. This module also builds random scenes from a seed (see
-//! [`generate_objects`]).
+//! `z = ground_z_m`. This module also draws random litter objects ([`random_object`]) and
+//! their resting poses ([`resting_pose`]); [`crate::sim::SimConfig::build_scene`] places them
+//! in the camera's view.
 
 use std::sync::{Arc, Mutex};
 
@@ -96,7 +97,9 @@ impl SceneObject {
 pub struct Scene {
     /// Height of the ground plane in the base frame, metres.
     pub ground_z_m: f64,
-    /// The objects, in no particular order; ids are unique.
+    /// The objects, in no particular order; ids are unique. Edit through [`Scene::add_object`]
+    /// and [`Scene::insert`] to have ids, shapes and poses checked: the renderer draws what is
+    /// here as it is (an id above 65535 would alias in the u16 label image).
     pub objects: Vec<SceneObject>,
 }
 
@@ -307,11 +310,11 @@ impl Footprint {
             .max_by(|&a, &b| r[(2, a)].abs().total_cmp(&r[(2, b)].abs()))
             .unwrap_or(2);
         let mut axes = [Vector2::x(), Vector2::y()];
-        let mut k = 0;
-        for i in (0..3).filter(|&i| i != up) {
+        for (k, i) in (0..3).filter(|&i| i != up).enumerate() {
             let a = Vector2::new(r[(0, i)], r[(1, i)]);
-            axes[k] = if a.norm() > 1e-12 { a.normalize() } else { axes[k] };
-            k += 1;
+            if a.norm() > 1e-12 {
+                axes[k] = a.normalize();
+            }
         }
         let centre = object.base_from_object.translation.vector.xy();
         let mut half = [0.0f64; 2];
