@@ -9,6 +9,9 @@
 //! `PICKCELL_BENCH_QUICK=1` shortens every measurement (about a minute in all) for CI. Set
 //! `RAYON_NUM_THREADS` to fix the thread count; `PICKCELL_SHARED` to find the data.
 
+// criterion_group! generates an undocumented public function.
+#![allow(missing_docs)]
+
 #[path = "../tests/geometry_support/mod.rs"]
 mod geometry_support;
 

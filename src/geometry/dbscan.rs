@@ -221,8 +221,10 @@ impl MinRootSets {
             }
             let g = self.0[p as usize].load(Ordering::Acquire);
             if g != p {
-                // Path halving; losing the race only leaves a longer path.
-                let _ = self.0[i as usize].compare_exchange_weak(p, g, Ordering::AcqRel, Ordering::Relaxed);
+                // Path halving. `i` is not a root, and only roots are ever linked, so the only
+                // other writers of `i` are halvings too, each storing an ancestor of `i`:
+                // whichever store wins, the parent stays an ancestor. No compare-and-swap needed.
+                self.0[i as usize].store(g, Ordering::Release);
             }
             i = g;
         }
@@ -246,7 +248,8 @@ impl MinRootSets {
 }
 
 /// Nearest-core candidates of the non-core points: `(squared distance bits << 32) | core index`,
-/// kept by atomic minimum. Squared distances are finite and non-negative, so their bit patterns
+/// kept by atomic minimum (the organized search offers once per point, the brute force once per
+/// pair). Squared distances are finite and non-negative, so their bit patterns
 /// order like the numbers and the minimum is the lexicographic `(distance, index)` minimum,
 /// independent of discovery order.
 struct NearestCore(Vec<AtomicU64>);
@@ -396,6 +399,9 @@ struct Patch {
     y0: u32,
     w: usize,
     h: usize,
+    /// Row stride: `w + RUN`, so that a run of `RUN` pixels starting inside a row never leaves
+    /// the buffer; the padding is NaN and never passes a distance test.
+    stride: usize,
     xs: Vec<f32>,
     ys: Vec<f32>,
     zs: Vec<f32>,
@@ -419,21 +425,23 @@ impl Patch {
             (x0, y0, x1, y1) = (0, 0, 0, 0);
         }
         let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+        let stride = w + RUN;
         let mut patch = Self {
             x0,
             y0,
             w,
             h,
-            xs: vec![f32::NAN; w * h],
-            ys: vec![f32::NAN; w * h],
-            zs: vec![f32::NAN; w * h],
-            index: vec![u32::MAX; w * h],
+            stride,
+            xs: vec![f32::NAN; stride * h],
+            ys: vec![f32::NAN; stride * h],
+            zs: vec![f32::NAN; stride * h],
+            index: vec![u32::MAX; stride * h],
             at: Vec::with_capacity(sel.len()),
         };
         let pts = cloud.points();
         for (k, &i) in sel.indices.iter().enumerate() {
             let (lu, lv) = (i % width - x0, i / width - y0);
-            let l = lu as usize + lv as usize * w;
+            let l = lu as usize + lv as usize * stride;
             let p = pts[i as usize];
             patch.xs[l] = p.x;
             patch.ys[l] = p.y;
@@ -448,7 +456,7 @@ impl Patch {
     #[inline(always)]
     fn point(&self, k: usize) -> ((f32, f32, f32), usize) {
         let (lu, lv) = self.at[k];
-        let l = lu as usize + lv as usize * self.w;
+        let l = lu as usize + lv as usize * self.stride;
         ((self.xs[l], self.ys[l], self.zs[l]), l)
     }
 
@@ -468,22 +476,45 @@ impl Patch {
         }
     }
 
-    /// Number of neighbours of `p` among local pixels `s..s + len`.
+    /// Hits of `p` (bit `i`: pixel `s + i`) among the `N <= RUN` pixels from local index `s`, which
+    /// must start inside a row. Pixels past the window are tested too: by the window bound none
+    /// of them can pass, so reading whole runs changes nothing and lets the loop vectorise.
     #[inline(always)]
-    fn count_run<E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize, len: usize) -> usize {
-        let (xs, ys, zs) = (&self.xs[s..s + len], &self.ys[s..s + len], &self.zs[s..s + len]);
-        let mut n = 0u32;
-        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
-            let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
+    fn run_hits<const N: usize, E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize) -> u32 {
+        let (xs, ys, zs) = (&self.xs[s..s + N], &self.ys[s..s + N], &self.zs[s..s + N]);
+        let mut bits = 0u32;
+        for i in 0..N {
+            let (dx, dy, dz) = (p.0 - xs[i], p.1 - ys[i], p.2 - zs[i]);
             let d2 = dx * dx + dy * dy + dz * dz;
-            n += u32::from(d2 <= eps.eps2(p.2, z));
+            bits |= u32::from(d2 <= eps.eps2(p.2, zs[i])) << i;
         }
-        n as usize
+        bits
+    }
+
+    /// Number of neighbours of `p` among local columns `c0..=c1` of `row`.
+    #[inline(always)]
+    fn count_row<E: PairEps>(&self, eps: E, p: (f32, f32, f32), row: usize, c0: usize, c1: usize) -> usize {
+        if c1 < c0 + SHORT_RUN {
+            return self
+                .run_hits::<SHORT_RUN, E>(eps, p, row * self.stride + c0)
+                .count_ones() as usize;
+        }
+        let mut n = 0;
+        let mut col = c0;
+        while col <= c1 {
+            n += self
+                .run_hits::<RUN, E>(eps, p, row * self.stride + col)
+                .count_ones() as usize;
+            col += RUN;
+        }
+        n
     }
 }
 
 /// Pixels tested together in the cluster pass before the hits are walked.
-const RUN: usize = 32;
+const RUN: usize = 16;
+/// A shorter run for narrow windows (most windows at seed 1's ε are 7 pixels wide).
+const SHORT_RUN: usize = 8;
 
 fn core_flags<E: PairEps>(patch: &Patch, windows: &[[u32; 4]], eps: E, mu: usize) -> Vec<bool> {
     // Centre row first, then outwards, stopping once μ is reached.
@@ -494,7 +525,7 @@ fn core_flags<E: PairEps>(patch: &Patch, windows: &[[u32; 4]], eps: E, mu: usize
             let [c0, c1, r0, r1] = windows[k].map(|x| x as usize);
             let (p, _) = patch.point(k);
             let lv = patch.at[k].1 as usize;
-            let run = |row: usize| patch.count_run(eps, p, row * patch.w + c0, c1 - c0 + 1);
+            let run = |row: usize| patch.count_row(eps, p, row, c0, c1);
             let mut count = run(lv);
             let mut d = 1;
             while count < mu && (lv >= r0 + d || lv + d <= r1) {
@@ -519,61 +550,93 @@ fn link<E: PairEps>(
     sets: &MinRootSets,
     nearest: &NearestCore,
 ) {
-    // Core flags on the patch grid, so that a run can drop non-core pixels in bulk.
-    let mut core_grid = vec![false; patch.w * patch.h];
+    // Core flags on the patch grid (one byte each), so that runs without a core pixel are skipped
+    // before any distance is computed: only core neighbours matter from here on.
+    let mut core_grid = vec![0u8; patch.stride * patch.h];
     for (k, &c) in is_core.iter().enumerate() {
-        core_grid[patch.point(k).1] = c;
+        core_grid[patch.point(k).1] = u8::from(c);
     }
+    // Bit i set when pixel s + i is core, for the RUN pixels from s (8 bytes at a time: the
+    // multiply gathers the low bit of each byte into the top byte).
+    let core_bits = |s: usize| {
+        let mut bits = 0u32;
+        for half in 0..RUN / 8 {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&core_grid[s + 8 * half..s + 8 * half + 8]);
+            let x = u64::from_le_bytes(b);
+            bits |= ((x.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u32) << (8 * half);
+        }
+        bits
+    };
+    let hits = |p, s: usize, c1: usize, col: usize| {
+        if c1 < col + SHORT_RUN {
+            patch.run_hits::<SHORT_RUN, E>(eps, p, s)
+        } else {
+            patch.run_hits::<RUN, E>(eps, p, s)
+        }
+    };
     (0..patch.at.len())
         .into_par_iter()
         .with_min_len(256)
         .for_each(|k| {
-            let [c0, c1, _, r1] = windows[k].map(|x| x as usize);
+            let [c0, c1, r0, r1] = windows[k].map(|x| x as usize);
             let (p, _) = patch.point(k);
             let (lu, lv) = (patch.at[k].0 as usize, patch.at[k].1 as usize);
-            let core_k = is_core[k];
-            // The root of k's set so far: a core neighbour already there needs no union.
-            let mut root_k = if core_k { sets.find(k as u32) } else { u32::MAX };
-            for row in lv..=r1 {
-                let mut col = if row == lv { lu + 1 } else { c0 };
-                while col <= c1 {
-                    let len = (c1 + 1 - col).min(RUN);
-                    let s = row * patch.w + col;
-                    let (xs, ys, zs) = (
-                        &patch.xs[s..s + len],
-                        &patch.ys[s..s + len],
-                        &patch.zs[s..s + len],
-                    );
-                    let cores = &core_grid[s..s + len];
-                    let mut bits = 0u32;
-                    for (i, (((&x, &y), &z), &cj)) in xs.iter().zip(ys).zip(zs).zip(cores).enumerate() {
-                        let (dx, dy, dz) = (p.0 - x, p.1 - y, p.2 - z);
-                        let d2 = dx * dx + dy * dy + dz * dz;
-                        bits |= u32::from(d2 <= eps.eps2(p.2, z) && (core_k | cj)) << i;
-                    }
-                    while bits != 0 {
-                        let i = bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        let j = patch.index[s + i];
-                        match (core_k, cores[i]) {
-                            (true, true) => {
-                                if sets.find(j) != root_k {
-                                    sets.union(k as u32, j);
-                                    root_k = sets.find(k as u32);
-                                }
-                            }
-                            (core_k, _) => {
-                                let (dx, dy, dz) = (p.0 - xs[i], p.1 - ys[i], p.2 - zs[i]);
-                                let d2 = dx * dx + dy * dy + dz * dz;
-                                if core_k {
-                                    nearest.offer(j, d2, k as u32);
-                                } else {
-                                    nearest.offer(k as u32, d2, j);
-                                }
+            if is_core[k] {
+                // Core: unions with the core neighbours in the forward half-window (each core
+                // pair is met once, from its lower index). The root of k's set so far saves the
+                // union when a neighbour is already there.
+                let mut root_k = sets.find(k as u32);
+                for row in lv..=r1 {
+                    let mut col = if row == lv { lu + 1 } else { c0 };
+                    while col <= c1 {
+                        let s = row * patch.stride + col;
+                        let cores = core_bits(s);
+                        let mut bits = if cores == 0 {
+                            0
+                        } else {
+                            hits(p, s, c1, col) & cores
+                        };
+                        while bits != 0 {
+                            let j = patch.index[s + bits.trailing_zeros() as usize];
+                            bits &= bits - 1;
+                            if sets.find(j) != root_k {
+                                sets.union(k as u32, j);
+                                root_k = sets.find(k as u32);
                             }
                         }
+                        col += RUN;
                     }
-                    col += len;
+                }
+            } else {
+                // Not core: the nearest core neighbour over the whole window, ties to the lowest
+                // index.
+                let mut best: Option<(f32, u32)> = None;
+                for row in r0..=r1 {
+                    let mut col = c0;
+                    while col <= c1 {
+                        let s = row * patch.stride + col;
+                        let cores = core_bits(s);
+                        let mut bits = if cores == 0 {
+                            0
+                        } else {
+                            hits(p, s, c1, col) & cores
+                        };
+                        while bits != 0 {
+                            let i = s + bits.trailing_zeros() as usize;
+                            bits &= bits - 1;
+                            let (dx, dy, dz) = (p.0 - patch.xs[i], p.1 - patch.ys[i], p.2 - patch.zs[i]);
+                            let d2 = dx * dx + dy * dy + dz * dz;
+                            let j = patch.index[i];
+                            if best.is_none_or(|(bd, bj)| d2 < bd || (d2 == bd && j < bj)) {
+                                best = Some((d2, j));
+                            }
+                        }
+                        col += RUN;
+                    }
+                }
+                if let Some((d2, j)) = best {
+                    nearest.offer(k as u32, d2, j);
                 }
             }
         });

@@ -5,8 +5,11 @@
 //! keeps that axis, projects the points on the plane of the other two and replaces those two by
 //! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
 //! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
-//! repeat until none shrinks the volume. Every candidate contains all points and the PCA box is
-//! one of them, so the result is never larger than the PCA box.
+//! repeat until none shrinks the volume (at most 4 rounds). Above 4096 points the search runs on
+//! a deterministic subset (every k-th point plus the extremes along 13 directions of the PCA
+//! frame); the final box is then fitted to all points with the axes found, and the PCA box is
+//! returned instead if it is not larger. So the result always contains every point and is never
+//! larger than the PCA box.
 //!
 //! # Axis convention
 //! Box axes are the columns of `rotation`, sorted by extent, longest first. Signs are fixed so
@@ -20,7 +23,9 @@ use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vect
 use rayon::prelude::*;
 
 /// Most refinement rounds of [`Obb::min_volume`].
-const MAX_ROUNDS: usize = 6;
+const MAX_ROUNDS: usize = 4;
+/// Most points the axis search of [`Obb::min_volume`] looks at (see [`search_subset`]).
+const SEARCH_POINTS: usize = 4096;
 /// A round must shrink the volume by at least this fraction to be taken (and to go on).
 const MIN_GAIN: f64 = 1e-6;
 
@@ -165,8 +170,13 @@ impl Obb {
     /// The minimal-volume refinement of the PCA box (module docs): never larger than
     /// [`Obb::pca`], always containing every point. `None` as for [`Obb::pca`].
     pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
-        let mut axes = pca_axes(points)?;
-        let (mut center, mut ext, mut volume) = fit_to_axes(points, &axes);
+        let all = points;
+        let pca = pca_axes(all)?;
+        let (pca_center, pca_ext, pca_volume) = fit_to_axes(all, &pca);
+        let subset = search_subset(all, &pca);
+        let points = &subset[..];
+        let mut axes = pca;
+        let (_, _, mut volume) = fit_to_axes(points, &axes);
         for _round in 0..MAX_ROUNDS {
             // Every axis of this round's frame is kept in turn (in parallel); the best of the
             // three wins, the lowest `keep` on a tie.
@@ -200,13 +210,18 @@ impl Obb {
                 }
             }
             match best {
-                Some((cand, c, e, v)) if v < volume * (1.0 - MIN_GAIN) => {
-                    (axes, center, ext, volume) = (cand, c, e, v)
-                }
+                Some((cand, _, _, v)) if v < volume * (1.0 - MIN_GAIN) => (axes, volume) = (cand, v),
                 _ => break,
             }
         }
-        Some(Self::canonical(center, axes, ext))
+        // The axes were chosen on the subset: fit the box to every point, and keep the PCA box
+        // if that is not smaller.
+        let (center, ext, volume) = fit_to_axes(all, &axes);
+        Some(if volume <= pca_volume {
+            Self::canonical(center, axes, ext)
+        } else {
+            Self::canonical(pca_center, pca, pca_ext)
+        })
     }
 
     /// Sorts the axes by extent (longest first), fixes their signs (module docs) and builds the box.
@@ -259,6 +274,55 @@ impl Obb {
     pub fn axis(&self, i: usize) -> Vector3<f32> {
         self.rotation.matrix().column(i).into_owned()
     }
+}
+
+/// The points the axis search of [`Obb::min_volume`] runs on: all of them up to
+/// [`SEARCH_POINTS`], else every `⌈n / SEARCH_POINTS⌉`-th point plus the extreme points along 13
+/// directions of the PCA frame (its axes, face diagonals and body diagonals, both ways), which
+/// hold the corners of a box-like cloud.
+fn search_subset(points: &[Point3<f32>], axes: &Matrix3<f64>) -> Vec<Point3<f32>> {
+    if points.len() <= SEARCH_POINTS {
+        return points.to_vec();
+    }
+    let stride = points.len().div_ceil(SEARCH_POINTS);
+    let mut out: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
+    let mut dirs: Vec<Vector3<f64>> = Vec::with_capacity(13);
+    for (i, j, k) in [
+        (1, 0, 0),
+        (0, 1, 0),
+        (0, 0, 1),
+        (1, 1, 0),
+        (1, -1, 0),
+        (1, 0, 1),
+        (1, 0, -1),
+    ]
+    .into_iter()
+    .chain([
+        (0, 1, 1),
+        (0, 1, -1),
+        (1, 1, 1),
+        (1, 1, -1),
+        (1, -1, 1),
+        (1, -1, -1),
+    ]) {
+        dirs.push(axes * Vector3::new(f64::from(i), f64::from(j), f64::from(k)));
+    }
+    let mut lo = vec![(f64::INFINITY, 0usize); dirs.len()];
+    let mut hi = vec![(f64::NEG_INFINITY, 0usize); dirs.len()];
+    for (n, p) in points.iter().enumerate() {
+        let q = p.coords.cast::<f64>();
+        for (m, d) in dirs.iter().enumerate() {
+            let t = q.dot(d);
+            if t < lo[m].0 {
+                lo[m] = (t, n);
+            }
+            if t > hi[m].0 {
+                hi[m] = (t, n);
+            }
+        }
+    }
+    out.extend(lo.iter().chain(&hi).map(|&(_, n)| points[n]));
+    out
 }
 
 /// Eigenvectors of the covariance as orthonormal, right-handed columns.

@@ -35,20 +35,32 @@ pub fn voxel_down_sample(points: &[Point3<f32>], leaf_m: f32) -> Result<Vec<Poin
     let mut slots: Vec<u32> = vec![u32::MAX; cap];
     let mut keys: Vec<u64> = Vec::new();
     let mut sums: Vec<(Vector3<f64>, u32)> = Vec::new();
+    // Consecutive points of an organized cloud mostly share a voxel: remember the last one.
+    let mut last: Option<(u64, usize)> = None;
     for p in points {
         let Some(key) = voxel_key(p, inv) else {
             continue;
         };
+        if let Some((k, slot)) = last
+            && k == key
+        {
+            let acc = &mut sums[slot];
+            acc.0 += p.coords.cast::<f64>();
+            acc.1 += 1;
+            continue;
+        }
         let mut h = (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 20) as usize & mask;
         loop {
             let s = slots[h];
             if s == u32::MAX {
                 slots[h] = keys.len() as u32;
+                last = Some((key, keys.len()));
                 keys.push(key);
                 sums.push((p.coords.cast::<f64>(), 1));
                 break;
             }
             if keys[s as usize] == key {
+                last = Some((key, s as usize));
                 let acc = &mut sums[s as usize];
                 acc.0 += p.coords.cast::<f64>();
                 acc.1 += 1;
@@ -66,11 +78,14 @@ pub fn voxel_down_sample(points: &[Point3<f32>], leaf_m: f32) -> Result<Vec<Poin
 fn voxel_key(p: &Point3<f32>, inv_leaf: f64) -> Option<u64> {
     let mut key = 0u64;
     for c in [p.x, p.y, p.z] {
-        let i = (f64::from(c) * inv_leaf).floor();
-        if !i.is_finite() || i < -(AXIS_HALF as f64) || i >= AXIS_HALF as f64 {
+        let t = f64::from(c) * inv_leaf;
+        // NaN fails both comparisons' complement, so it is refused here too.
+        if !(t >= -(AXIS_HALF as f64) && t < AXIS_HALF as f64) {
             return None;
         }
-        key = (key << AXIS_BITS) | ((i as i64 + AXIS_HALF) as u64);
+        // floor(t) without a libm call: truncate, then step down for negative non-integers.
+        let i = t as i64 - i64::from(t < (t as i64) as f64);
+        key = (key << AXIS_BITS) | ((i + AXIS_HALF) as u64);
     }
     Some(key)
 }
