@@ -120,3 +120,79 @@ pub fn localize_frame(
     let out = localize_instances(&cloud, masks, params);
     Ok((cloud, out))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::dbscan::Eps;
+
+    /// A 0.8 m background, a flat 0.6 m object face covering pixels 40..80 x 30..70, and a mask
+    /// that spills 3 pixels onto the background and holds 5 far outliers on the face.
+    fn scene() -> (DepthImage, Intrinsics, Mask) {
+        let k = Intrinsics {
+            width: 120,
+            height: 100,
+            fx: 500.0,
+            fy: 500.0,
+            cx: 60.0,
+            cy: 50.0,
+        };
+        let mut data = vec![800u16; 120 * 100];
+        for v in 30..70 {
+            for u in 40..80 {
+                data[u + v * 120] = 600;
+            }
+        }
+        for i in 0..5 {
+            data[45 + 7 * i + (35 + 6 * i) * 120] = 1500;
+        }
+        data[50 + 50 * 120] = 0;
+        let full: Vec<bool> = (0..120 * 100)
+            .map(|i| (37..83).contains(&(i % 120)) && (27..73).contains(&(i / 120)))
+            .collect();
+        let depth = DepthImage {
+            width: 120,
+            height: 100,
+            data,
+            scale_m: 0.001,
+        };
+        (depth, k, Mask::from_full(120, 100, &full).expect("sizes match"))
+    }
+
+    #[test]
+    fn localization_keeps_the_face_and_boxes_it() {
+        let (depth, k, mask) = scene();
+        for eps in [Eps::Fixed { eps_m: 0.004 }, Eps::adaptive_pixels(0.002, 4.0, &k)] {
+            let params = LocalizeParams {
+                dbscan: DbscanParams { eps, min_points: 10 },
+                box_fit: BoxFit::MinVolume,
+            };
+            let (cloud, out) = localize_frame(&depth, &k, &[&mask], &params).expect("valid frame");
+            let r = out.into_iter().next().expect("one mask").expect("mask fits");
+            assert_eq!(r.mask_pixels, 46 * 46);
+            assert_eq!(r.points_in_mask, 46 * 46 - 1);
+            // The face minus its hole and its 5 outliers; the spilled ring and outliers removed.
+            assert_eq!(r.kept, 40 * 40 - 1 - 5);
+            assert_eq!(r.removed, r.points_in_mask - r.kept);
+            assert!((r.removal_rate - r.removed as f32 / r.points_in_mask as f32).abs() < 1e-6);
+            assert!(r.kept_pixels.iter().all(|&i| cloud.points()[i as usize].z == 0.6));
+            // Face: pixels 40..=79 at 0.6 m and f = 500 span 39 * 1.2 mm = 46.8 mm.
+            let b = r.obb.expect("a box");
+            assert!((b.extents.x - 0.0468).abs() < 1e-5 && (b.extents.y - 0.0468).abs() < 1e-5, "{b:?}");
+            assert!(b.extents.z < 1e-5);
+            let c = b.center;
+            assert!((c.x - 0.6 * (59.5 - 60.0) / 500.0).abs() < 1e-5, "{c:?}");
+            assert!((c.y - 0.6 * (49.5 - 50.0) / 500.0).abs() < 1e-5 && (c.z - 0.6).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn a_bad_mask_fails_alone() {
+        let (depth, k, mask) = scene();
+        let other = Mask::from_full(10, 10, &[true; 100]).expect("sizes match");
+        let (_, out) =
+            localize_frame(&depth, &k, &[&other, &mask], &LocalizeParams::default()).expect("frame");
+        assert!(matches!(out[0], Err(GeometryError::SizeMismatch { .. })));
+        assert!(out[1].is_ok());
+    }
+}

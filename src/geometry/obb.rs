@@ -5,7 +5,8 @@
 //! keeps that axis, projects the points on the plane of the other two and replaces those two by
 //! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
 //! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
-//! repeat until none shrinks the volume (at most 4 rounds). Above 4096 points the search runs on
+//! repeat until none shrinks the volume (or, between boxes of equal volume such as flat ones,
+//! the surface) by more than 1e-6 (at most 4 rounds). Above 4096 points the search runs on
 //! a deterministic subset (every k-th point plus the extremes along 13 directions of the PCA
 //! frame); the final box is then fitted to all points with the axes found, and the PCA box is
 //! returned instead if it is not larger. So the result always contains every point and is never
@@ -39,6 +40,14 @@ pub struct Obb {
     pub rotation: Rotation3<f32>,
     /// Full edge lengths along the axes, metres, `extents.x >= extents.y >= extents.z`.
     pub extents: Vector3<f32>,
+}
+
+/// True when a box of extents `a` beats one of extents `b`: clearly smaller volume, or no larger
+/// volume and clearly smaller surface (which decides between flat boxes, all of volume 0).
+fn better(a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
+    let (va, vb) = (a.x * a.y * a.z, b.x * b.y * b.z);
+    let surface = |e: &Vector3<f64>| e.x * e.y + e.y * e.z + e.z * e.x;
+    va < vb * (1.0 - MIN_GAIN) || (va <= vb && surface(a) < surface(b) * (1.0 - MIN_GAIN))
 }
 
 /// A candidate box: axes (columns), centre, extents along the axes, volume.
@@ -172,11 +181,11 @@ impl Obb {
     pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
         let all = points;
         let pca = pca_axes(all)?;
-        let (pca_center, pca_ext, pca_volume) = fit_to_axes(all, &pca);
+        let (pca_center, pca_ext, _) = fit_to_axes(all, &pca);
         let subset = search_subset(all, &pca);
         let points = &subset[..];
         let mut axes = pca;
-        let (_, _, mut volume) = fit_to_axes(points, &axes);
+        let (_, mut ext, _) = fit_to_axes(points, &axes);
         for _round in 0..MAX_ROUNDS {
             // Every axis of this round's frame is kept in turn (in parallel); the best of the
             // three wins, the lowest `keep` on a tie.
@@ -205,19 +214,19 @@ impl Obb {
                 .collect();
             let mut best: Option<BoxFit> = None;
             for cand in candidates.into_iter().flatten() {
-                if best.as_ref().is_none_or(|b| cand.3 < b.3) {
+                if best.as_ref().is_none_or(|b| better(&cand.2, &b.2)) {
                     best = Some(cand);
                 }
             }
             match best {
-                Some((cand, _, _, v)) if v < volume * (1.0 - MIN_GAIN) => (axes, volume) = (cand, v),
+                Some((cand, _, e, _)) if better(&e, &ext) => (axes, ext) = (cand, e),
                 _ => break,
             }
         }
         // The axes were chosen on the subset: fit the box to every point, and keep the PCA box
         // if that is not smaller.
-        let (center, ext, volume) = fit_to_axes(all, &axes);
-        Some(if volume <= pca_volume {
+        let (center, ext, _) = fit_to_axes(all, &axes);
+        Some(if better(&ext, &pca_ext) {
             Self::canonical(center, axes, ext)
         } else {
             Self::canonical(pca_center, pca, pca_ext)
