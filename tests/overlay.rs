@@ -343,7 +343,13 @@ fn labels_stay_whole_inside_the_image_and_apart() {
         ..first.clone()
     };
     let one = text_pattern(&render_overlay_with(&black(), &K, &[first.clone()], &style)).len();
-    let two = text_pattern(&render_overlay_with(&black(), &K, &[second.clone()], &style)).len();
+    let two = text_pattern(&render_overlay_with(
+        &black(),
+        &K,
+        std::slice::from_ref(&second),
+        &style,
+    ))
+    .len();
     let both = text_pattern(&render_overlay_with(&black(), &K, &[first, second], &style)).len();
     assert_eq!(both, one + two, "overlapping labels would share text pixels");
 }

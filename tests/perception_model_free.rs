@@ -275,6 +275,47 @@ fn an_empty_plane_gives_no_objects_and_same_seed_same_answer() {
 }
 
 #[test]
+fn support_normal_prior_picks_or_refuses_planes() {
+    let mut scene = Scene::new();
+    scene.add_standing(0.0, 0.0, 0.2, Vector3::new(0.1, 0.1, 0.1));
+    let (depth, _) = scene.render(0.0001, 0.0008, 8);
+    let frame = synthetic_frame(intrinsics(), depth, 0.0001);
+    let free = ModelFreeSegmenter::new(ModelFreeConfig::default()).expect("config");
+    let expected = free.segment(&frame).expect("segment");
+    // The plane's true normal (35° from the optical axis), given with the other sign: same answer.
+    let tilt = 35f32.to_radians();
+    let facing = ModelFreeConfig {
+        support_normal_in_camera: Some([0.0, tilt.sin(), tilt.cos()]),
+        ..ModelFreeConfig::default()
+    };
+    let got = ModelFreeSegmenter::new(facing)
+        .expect("config")
+        .segment(&frame)
+        .expect("segment");
+    assert_eq!(got.detections, expected.detections);
+    // Demanding a plane facing along x: the only plane is refused, and the error says so.
+    let sideways = ModelFreeConfig {
+        support_normal_in_camera: Some([1.0, 0.0, 0.0]),
+        ..ModelFreeConfig::default()
+    };
+    match ModelFreeSegmenter::new(sideways).expect("config").segment(&frame) {
+        Err(PerceptionError::BadFrame { what, .. }) => {
+            assert!(what.contains("support_normal_in_camera"), "{what}")
+        }
+        other => panic!("expected no support plane, got {other:?}"),
+    }
+    let zero = ModelFreeConfig {
+        support_normal_in_camera: Some([0.0; 3]),
+        ..ModelFreeConfig::default()
+    };
+    assert!(
+        zero.problems()
+            .iter()
+            .any(|p| p.contains("support_normal_in_camera"))
+    );
+}
+
+#[test]
 fn small_and_huge_components_are_dropped() {
     let mut scene = Scene::new();
     // 1.5 cm cube: under min_points at 0.75 m; and a 70 cm slab, over max_extent_m.
@@ -417,7 +458,16 @@ fn tote_objects_against_the_instance_labels() {
         .expect("labels")
         .detect(&frame)
         .expect("truth");
-    let segmenter = ModelFreeSegmenter::new(ModelFreeConfig::default()).expect("config");
+    // The hand camera looks straight down into the tote: its floor faces the camera. Without
+    // this the floor, the far wall and the top of the largest package hold about the same
+    // share of the cloud (12 to 14 %) and which one RANSAC takes depends on the sampling.
+    let config = ModelFreeConfig {
+        support_normal_in_camera: Some([0.0, 0.0, -1.0]),
+        support_normal_tol_rad: 0.2,
+        min_plane_fraction: 0.05,
+        ..ModelFreeConfig::default()
+    };
+    let segmenter = ModelFreeSegmenter::new(config).expect("config");
     let seg = match segmenter.segment(&frame) {
         Ok(seg) => seg,
         Err(e) => panic!("tote: {e}"),
@@ -458,7 +508,28 @@ fn tote_objects_against_the_instance_labels() {
         .sum::<usize>();
     let precision = found_on_truth as f64 / found_px.max(1) as f64;
     let recall = truth_found as f64 / truth_px.max(1) as f64;
-    eprintln!("tote: pixel precision {precision:.2}, recall {recall:.2}");
+    eprintln!(
+        "tote: pixel precision {precision:.2}, recall {recall:.2}, plane {:?} {:.3}, fraction {:.2}",
+        seg.plane.normal, seg.plane.offset, seg.plane_fraction
+    );
+    // The support is the tote's floor: nearly every annotated pixel with depth is above it (the
+    // rest are the recording's far outliers; a package top taken for the support leaves about
+    // half below).
+    let cloud =
+        pickcell::geometry::OrganizedCloud::from_depth(&frame.depth, &frame.intrinsics).expect("cloud");
+    let (mut above, mut with_depth) = (0usize, 0usize);
+    for m in &masks {
+        for (x, y) in m.pixels() {
+            if let Some(p) = cloud.get(x, y) {
+                with_depth += 1;
+                above += usize::from(seg.plane.signed_distance(&p) > 0.0);
+            }
+        }
+    }
+    assert!(
+        above as f64 >= 0.85 * with_depth as f64,
+        "{above} of {with_depth} annotated points above the plane"
+    );
     // Floors a little under what the default config gives on this recording (see the report):
     // its depth has holes over half the image and far outliers, and the annotation gives
     // overlapped instances to whichever was drawn last.

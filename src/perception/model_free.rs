@@ -7,6 +7,9 @@
 //! 2. Find the support plane: seeded RANSAC ([`segment_plane`]) on a voxel-down-sampled copy of
 //!    the cloud (`voxel_m`), inlier band `plane_distance_m`. The plane must hold at least
 //!    `min_plane_fraction` of the voxels, else the frame has no support plane and is refused.
+//!    With `support_normal_in_camera` set (the table's normal seen from the camera, known in a
+//!    calibrated cell), only a plane facing that way within `support_normal_tol_rad` is taken:
+//!    larger planes facing elsewhere (a tote's walls) are passed over.
 //! 3. Object candidates are the pixels whose point lies on the camera's side of the plane, higher
 //!    than `min_height_m` and no higher than `max_height_m`.
 //! 4. Candidate pixels are joined to their 4 image neighbours unless the depth jumps by more than
@@ -34,6 +37,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{Point3, Vector3};
 use pickcell_camera::Frame;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::mask_file::{LabelImage, bbox_of, masks_from_labels};
@@ -61,6 +65,13 @@ pub struct ModelFreeConfig {
     pub ransac_seed: u64,
     /// Least share of the voxels the support plane must hold, `0..1`.
     pub min_plane_fraction: f32,
+    /// When set, the support plane's normal (camera frame, any length, either sign) must lie
+    /// within `support_normal_tol_rad` of this; larger planes facing elsewhere (the walls of a
+    /// tote) are passed over. In a cell this is the table's normal seen from the camera, from
+    /// the hand-eye calibration. `None`: the largest plane is the support.
+    pub support_normal_in_camera: Option<[f32; 3]>,
+    /// Angle tolerance for `support_normal_in_camera`, rad.
+    pub support_normal_tol_rad: f32,
     /// A point is an object candidate when it is at least this far above the plane, m.
     pub min_height_m: f32,
     /// ... and no more than this far above it, m.
@@ -101,6 +112,8 @@ impl Default for ModelFreeConfig {
             ransac_iterations: 500,
             ransac_seed: 0,
             min_plane_fraction: 0.1,
+            support_normal_in_camera: None,
+            support_normal_tol_rad: 0.5,
             min_height_m: 0.012,
             max_height_m: 0.6,
             depth_jump_ratio: 0.02,
@@ -133,7 +146,16 @@ impl ModelFreeConfig {
         positive("max_height_m", self.max_height_m);
         positive("depth_jump_ratio", self.depth_jump_ratio);
         positive("normal_break_rad", self.normal_break_rad);
+        positive("support_normal_tol_rad", self.support_normal_tol_rad);
         positive("max_extent_m", self.max_extent_m);
+        if let Some(n) = self.support_normal_in_camera {
+            let len = Vector3::from(n).norm();
+            if !(len.is_finite() && len > 0.0) {
+                out.push(format!(
+                    "support_normal_in_camera = {n:?}: must be a finite, non-zero vector"
+                ));
+            }
+        }
         if !(self.min_extent_m.is_finite() && self.min_extent_m >= 0.0) {
             out.push(format!(
                 "min_extent_m = {}: must be finite and >= 0",
@@ -258,6 +280,12 @@ enum Edge {
 
 const NONE: u32 = u32::MAX;
 
+/// Most planes tried when looking for one that faces `support_normal_in_camera`.
+const MAX_SUPPORT_ROUNDS: usize = 4;
+
+/// The support plane is fitted to every this-many-th pixel of every this-many-th row.
+const PLANE_SAMPLE_STRIDE: usize = 2;
+
 /// How far (pixels) a component's outline looks for the neighbour that may enclose it.
 const RIM_GAP_PX: isize = 6;
 
@@ -291,10 +319,18 @@ impl ModelFreeSegmenter {
         let (w, h) = (cloud.width() as usize, cloud.height() as usize);
         let pts = cloud.points();
         let in_range = |p: &Point3<f32>| p.z >= c.min_depth_m && p.z <= c.max_depth_m;
-        let valid: Vec<Point3<f32>> = pts.iter().filter(|p| in_range(p)).copied().collect();
+        // The plane is found on every PLANE_SAMPLE_STRIDE-th pixel of every such row: the voxel
+        // filter thins the cloud to one point per voxel anyway.
+        let valid: Vec<Point3<f32>> = pts
+            .chunks(w)
+            .step_by(PLANE_SAMPLE_STRIDE)
+            .flat_map(|row| row.iter().step_by(PLANE_SAMPLE_STRIDE))
+            .filter(|p| in_range(p))
+            .copied()
+            .collect();
         if valid.len() < 3 {
             return Err(bad(format!(
-                "{} pixels have depth in {}..={} m; nothing to segment",
+                "{} of the pixels sampled for the plane have depth in {}..={} m; nothing to segment",
                 valid.len(),
                 c.min_depth_m,
                 c.max_depth_m
@@ -307,18 +343,7 @@ impl ModelFreeSegmenter {
             confidence: 0.999_99,
             seed: c.ransac_seed,
         };
-        let fit = segment_plane(&voxels, &params)
-            .map_err(|e| bad(e.to_string()))?
-            .ok_or_else(|| bad(format!("no support plane in {} voxels", voxels.len())))?;
-        let plane_fraction = fit.inlier_count as f32 / voxels.len() as f32;
-        if plane_fraction < c.min_plane_fraction {
-            return Err(bad(format!(
-                "no support plane: the best plane holds {:.1} % of the cloud, min_plane_fraction is {:.1} %",
-                plane_fraction * 100.0,
-                c.min_plane_fraction * 100.0
-            )));
-        }
-        let plane = fit.plane;
+        let (plane, plane_fraction) = self.support_plane(&voxels, &params).map_err(bad)?;
 
         // 3. Candidates.
         let candidate: Vec<bool> = pts
@@ -397,6 +422,58 @@ impl ModelFreeSegmenter {
     }
 }
 
+impl ModelFreeSegmenter {
+    /// The support plane among `voxels` and the share of them it holds: the largest plane, or
+    /// with `support_normal_in_camera` set, the largest one facing that way (planes facing
+    /// elsewhere are taken out with their inliers and the search goes on, at most
+    /// [`MAX_SUPPORT_ROUNDS`] times). Errors say why there is none.
+    fn support_plane(&self, voxels: &[Point3<f32>], params: &RansacParams) -> Result<(Plane, f32), String> {
+        let c = &self.config;
+        let least = (c.min_plane_fraction * voxels.len() as f32).ceil() as usize;
+        let mut rest = voxels.to_vec();
+        let mut refused = 0;
+        for _ in 0..MAX_SUPPORT_ROUNDS {
+            let Some(fit) = segment_plane(&rest, params).map_err(|e| e.to_string())? else {
+                break;
+            };
+            if fit.inlier_count < least {
+                return Err(format!(
+                    "no support plane: the best plane{} holds {:.1} % of the cloud, min_plane_fraction is {:.1} %",
+                    if refused > 0 {
+                        " facing support_normal_in_camera"
+                    } else {
+                        ""
+                    },
+                    fit.inlier_count as f32 / voxels.len() as f32 * 100.0,
+                    c.min_plane_fraction * 100.0
+                ));
+            }
+            let facing = match c.support_normal_in_camera {
+                None => true,
+                Some(e) => {
+                    let e = Vector3::from(e);
+                    let cos = (fit.plane.normal.dot(&e) / e.norm()).abs();
+                    cos >= c.support_normal_tol_rad.cos()
+                }
+            };
+            if facing {
+                return Ok((fit.plane, fit.inlier_count as f32 / voxels.len() as f32));
+            }
+            refused += 1;
+            rest = rest
+                .iter()
+                .zip(&fit.inliers)
+                .filter(|(_, inlier)| !**inlier)
+                .map(|(p, _)| *p)
+                .collect();
+        }
+        Err(format!(
+            "no support plane in {} voxels ({refused} planes refused as not facing support_normal_in_camera)",
+            voxels.len()
+        ))
+    }
+}
+
 impl Detector for ModelFreeSegmenter {
     fn name(&self) -> &str {
         "model_free"
@@ -438,8 +515,8 @@ fn candidate_normals(
             (None, None) => None,
         }
     };
-    for v in 0..h {
-        for u in 0..w {
+    normals.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        for (u, out) in row.iter_mut().enumerate() {
             let i = v * w + u;
             if !candidate[i] {
                 continue;
@@ -451,11 +528,11 @@ fn candidate_normals(
                 let len = n.norm();
                 if len > 0.0 && len.is_finite() {
                     let n = n / len;
-                    normals[i] = if n.dot(&pts[i].coords) > 0.0 { -n } else { n };
+                    *out = if n.dot(&pts[i].coords) > 0.0 { -n } else { n };
                 }
             }
         }
-    }
+    });
     normals
 }
 
@@ -507,24 +584,28 @@ fn classify_edges(
     };
     let mut right = vec![Edge::Clean; w * h];
     let mut down = vec![Edge::Clean; w * h];
-    for v in 0..h {
-        for u in 0..w {
-            let i = v * w + u;
-            if !candidate[i] {
-                continue;
+    right
+        .par_chunks_mut(w)
+        .zip(down.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(v, (right_row, down_row))| {
+            for u in 0..w {
+                let i = v * w + u;
+                if !candidate[i] {
+                    continue;
+                }
+                if u + 1 < w {
+                    let a = (u >= s).then(|| i - s);
+                    let b = (u + 1 + s < w).then(|| i + 1 + s);
+                    right_row[u] = edge(i, i + 1, a, b);
+                }
+                if v + 1 < h {
+                    let a = (v >= s).then(|| i - s * w);
+                    let b = (v + 1 + s < h).then(|| i + (1 + s) * w);
+                    down_row[u] = edge(i, i + w, a, b);
+                }
             }
-            if u + 1 < w {
-                let a = (u >= s).then(|| i - s);
-                let b = (u + 1 + s < w).then(|| i + 1 + s);
-                right[i] = edge(i, i + 1, a, b);
-            }
-            if v + 1 < h {
-                let a = (v >= s).then(|| i - s * w);
-                let b = (v + 1 + s < h).then(|| i + (1 + s) * w);
-                down[i] = edge(i, i + w, a, b);
-            }
-        }
-    }
+        });
     (right, down)
 }
 
@@ -643,9 +724,14 @@ fn merge_rims(
     let mut outline = vec![0usize; n];
     let mut heights: Vec<Vec<f32>> = vec![Vec::new(); n];
     let mut shared: std::collections::HashMap<(u32, u32), (usize, usize)> = Default::default();
+    // Fragments are left out (they are dropped later) and looked through like missing depth.
+    let big = |l: u32| l != NONE && sizes[l as usize] >= c.min_points;
+    if (0..n as u32).filter(|&l| big(l)).count() < 2 {
+        return;
+    }
     for i in 0..w * h {
         let a = labels[i];
-        if a == NONE {
+        if !big(a) {
             continue;
         }
         heights[a as usize].push(plane.signed_distance(&pts[i]));
@@ -660,7 +746,7 @@ fn merge_rims(
                 _ => continue,
             }
             outline[a as usize] += 1;
-            let hit = (1..=RIM_GAP_PX).map_while(at).find(|&j| labels[j] != NONE);
+            let hit = (1..=RIM_GAP_PX).map_while(at).find(|&j| big(labels[j]));
             if let Some(j) = hit
                 && labels[j] != a
             {
