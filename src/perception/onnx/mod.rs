@@ -65,6 +65,27 @@ pub struct StageTimes {
     pub postprocess: Duration,
 }
 
+/// One output tensor copied out of the runtime (for benchmarks and tools).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawTensor {
+    /// Output name.
+    pub name: String,
+    /// Dimensions.
+    pub shape: Vec<usize>,
+    /// Values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl RawTensor {
+    /// A borrowed view for [`pipeline::postprocess`].
+    pub fn view(&self) -> TensorView<'_> {
+        TensorView {
+            shape: &self.shape,
+            data: &self.data,
+        }
+    }
+}
+
 /// A detector running an ONNX model. Owns its session; one thread calls it (see [`thread`]).
 pub struct OnnxDetector {
     name: String,
@@ -323,6 +344,48 @@ impl OnnxDetector {
     /// The input tensor as last filled by [`OnnxDetector::preprocess`] (`[1, 3, H, W]`).
     pub fn input_tensor(&self) -> &[f32] {
         &self.input
+    }
+
+    /// Runs the model on the current input (as [`OnnxDetector::preprocess`] left it) and
+    /// copies the outputs out, in the session's output order.
+    pub fn infer_raw(&mut self) -> Result<Vec<RawTensor>, PerceptionError> {
+        let view = TensorRef::from_array_view((
+            [1usize, 3, self.input_height as usize, self.input_width as usize],
+            self.input.as_slice(),
+        ))
+        .map_err(|e| PerceptionError::Inference(format!("input tensor: {e}")))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => view])
+            .map_err(|e| PerceptionError::Inference(e.to_string()))?;
+        self.output_names
+            .iter()
+            .map(|name| {
+                let value = outputs
+                    .get(name.as_str())
+                    .ok_or_else(|| PerceptionError::Inference(format!("output {name} missing")))?;
+                let (shape, data) = value
+                    .try_extract_tensor::<f32>()
+                    .map_err(|e| PerceptionError::Inference(format!("output {name}: {e}")))?;
+                Ok(RawTensor {
+                    name: name.clone(),
+                    shape: shape.iter().map(|&d| d.max(0) as usize).collect(),
+                    data: data.to_vec(),
+                })
+            })
+            .collect()
+    }
+
+    /// Post-processes outputs (from [`OnnxDetector::infer_raw`] or made up) for a frame that
+    /// `t` mapped into the input.
+    pub fn postprocess(
+        &self,
+        outputs: &[RawTensor],
+        t: &InputTransform,
+    ) -> Result<Vec<Detection>, PerceptionError> {
+        let views: Vec<TensorView<'_>> = outputs.iter().map(RawTensor::view).collect();
+        pipeline::postprocess(&self.layout, &views, t, &self.params, &self.labels)
+            .map_err(PerceptionError::Inference)
     }
 
     /// Runs the model on the current input and post-processes the outputs with `t`; `seq`

@@ -55,21 +55,22 @@ pub fn candidates(output0: &[f32], shape: &YoloShape, conf_threshold: f32) -> Re
     if shape.num_classes == 0 {
         return Err("output0 has no class rows".into());
     }
-    // Channel-major: a pass per class row over contiguous memory keeps the best per anchor.
+    // Channel-major: a pass per class row over contiguous memory keeps the best score per
+    // anchor (a branch-free max the compiler vectorises); the class is found afterwards, only
+    // for the anchors above the threshold.
     let mut best = output0[4 * n..5 * n].to_vec();
-    let mut best_class = vec![0u32; n];
     for c in 1..shape.num_classes {
         let row = &output0[(4 + c) * n..(5 + c) * n];
-        for ((b, bc), &s) in best.iter_mut().zip(best_class.iter_mut()).zip(row) {
-            if s > *b {
-                *b = s;
-                *bc = c as u32;
-            }
+        for (b, &s) in best.iter_mut().zip(row) {
+            *b = if s > *b { s } else { *b };
         }
     }
     let mut out = Vec::new();
-    for (i, (&score, &class_id)) in best.iter().zip(&best_class).enumerate() {
+    for (i, &score) in best.iter().enumerate() {
         if score > conf_threshold {
+            let class_id = (0..shape.num_classes)
+                .position(|c| output0[(4 + c) * n + i] == score)
+                .unwrap_or(0) as u32;
             let (cx, cy, w, h) = (output0[i], output0[n + i], output0[2 * n + i], output0[3 * n + i]);
             out.push(Candidate {
                 bbox_input: [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0],
