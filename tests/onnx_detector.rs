@@ -227,7 +227,7 @@ fn yolo_seg_decodes_masks_exactly_with_names_from_metadata() {
     let Some(model) = synthetic("yolo_seg.onnx") else {
         return;
     };
-    let mut det = OnnxDetector::new(&OnnxConfig::new(model)).expect("loads");
+    let mut det = OnnxDetector::new(&OnnxConfig::new(&model)).expect("loads");
     assert_eq!(det.layout().kind(), "yolo_seg");
     assert_eq!(det.labels(), ["can", "bottle", "it's"]);
     assert_eq!(det.metadata().imgsz, Some([64, 64]));
@@ -247,6 +247,15 @@ fn yolo_seg_decodes_masks_exactly_with_names_from_metadata() {
             assert_eq!(d[0].mask.contains(x, y), expected, "pixel ({x}, {y})");
         }
     }
+    // The dynamic input takes a configured size when it fits the stride (32), not otherwise.
+    let mut cfg = OnnxConfig::new(&model);
+    cfg.input_size_px = Some([96, 64]);
+    assert_eq!(
+        OnnxDetector::new(&cfg).expect("fits the stride").input_size(),
+        (96, 64)
+    );
+    cfg.input_size_px = Some([100, 64]);
+    assert!(startup_error(&cfg).contains("stride 32"));
     // Stage times are recorded.
     let times = det.last_times();
     assert!(times.inference > std::time::Duration::ZERO);
@@ -624,4 +633,81 @@ fn the_ultralytics_export_loads_with_its_metadata() {
         .detect(&frame_of(support::load_png(&dir.join("color.png")), 0))
         .expect("inference");
     assert!(d.len() <= 100);
+}
+
+/// Decodes a 16-bit grey depth PNG (big-endian, as PNG stores it).
+fn load_depth(path: &Path) -> (u32, u32, Vec<u16>) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader
+        .next_frame(&mut buf)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(
+        (info.color_type, info.bit_depth),
+        (png::ColorType::Grayscale, png::BitDepth::Sixteen)
+    );
+    let data = buf[..info.buffer_size()]
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .collect();
+    (info.width, info.height, data)
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// The mask selects the object's depth pixels: deprojected with the scene's intrinsics, the
+/// middle 90 % of the cup's and bowl's points span an object-sized width (5-25 cm) and depth
+/// range (under 20 cm), where the whole box (table and wall behind included) spans more depth.
+#[test]
+fn masks_select_object_sized_point_sets_in_depth() {
+    let Some(mut det) = coco("yolov5s-seg-coco-640.onnx") else {
+        return;
+    };
+    for (scene, class) in [("blue_mug", "cup"), ("red_mug", "cup"), ("white_bowl", "bowl")] {
+        let Some(dir) = support::tabletop(scene) else {
+            return;
+        };
+        let cam: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("camera.json")).expect("camera.json"))
+                .expect("camera JSON");
+        let f = |k: &str| cam[k].as_f64().unwrap_or_else(|| panic!("camera.json: {k}"));
+        let (fx, cx, scale) = (f("fx"), f("cx"), f("depth_scale_m"));
+        let (w, _, depth) = load_depth(&dir.join("depth.png"));
+        let image = support::load_png(&dir.join("color.png"));
+        let d = det.detect(&frame_of(image, 0)).expect("inference");
+        let b = best(&d, class).unwrap_or_else(|| panic!("{scene}: no {class}"));
+        let points = |pixels: &mut dyn Iterator<Item = (u32, u32)>| -> (Vec<f64>, Vec<f64>) {
+            let (mut xs, mut zs) = (Vec::new(), Vec::new());
+            for (u, v) in pixels {
+                let raw = depth[(v * w + u) as usize];
+                if raw > 0 {
+                    let z = raw as f64 * scale;
+                    xs.push((u as f64 + 0.5 - cx) * z / fx);
+                    zs.push(z);
+                }
+            }
+            (xs, zs)
+        };
+        let (mut xs, mut zs) = points(&mut b.mask.pixels());
+        assert!(xs.len() > 1000, "{scene}: {} mask pixels with depth", xs.len());
+        let width = percentile(&mut xs, 0.95) - percentile(&mut xs, 0.05);
+        let depth_range = percentile(&mut zs, 0.95) - percentile(&mut zs, 0.05);
+        eprintln!("{scene}: {class} mask width {width:.3} m, depth range {depth_range:.3} m");
+        assert!((0.05..0.25).contains(&width), "{scene}: width {width} m");
+        assert!(depth_range < 0.2, "{scene}: depth range {depth_range} m");
+        let r = b.mask.roi;
+        let mut whole_box = (r.y..r.y + r.h).flat_map(|y| (r.x..r.x + r.w).map(move |x| (x, y)));
+        let (_, mut box_zs) = points(&mut whole_box);
+        let box_range = percentile(&mut box_zs, 0.95) - percentile(&mut box_zs, 0.05);
+        assert!(
+            box_range > depth_range,
+            "{scene}: box {box_range} m vs mask {depth_range} m"
+        );
+    }
 }

@@ -189,6 +189,23 @@ impl OnnxDetector {
                 ));
             }
         };
+        if !(1..=8192).contains(&input_width) || !(1..=8192).contains(&input_height) {
+            return Err(startup(
+                model,
+                format!("input size {input_width}x{input_height} is not in 1..=8192"),
+            ));
+        }
+        if let Some(stride) = metadata.stride.filter(|s| *s > 0)
+            && from_shape.is_none()
+            && (input_width % stride != 0 || input_height % stride != 0)
+        {
+            return Err(startup(
+                model,
+                format!(
+                    "input size {input_width}x{input_height} is not a multiple of the model's stride {stride}"
+                ),
+            ));
+        }
         let output_names: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
 
         // Warm-up on a blank input; the first run also gives the concrete output shapes.
@@ -203,16 +220,23 @@ impl OnnxDetector {
             let outputs = session
                 .run(ort::inputs![input_name.as_str() => view])
                 .map_err(|e| startup(model, format!("warm-up run failed: {e}")))?;
-            shapes = output_names
-                .iter()
-                .map(|n| {
-                    let shape = match outputs.get(n.as_str()).map(|v| v.try_extract_tensor::<f32>()) {
-                        Some(Ok((s, _))) => s.iter().map(|&d| d.max(0) as usize).collect(),
-                        _ => Vec::new(),
-                    };
-                    (n.clone(), shape)
-                })
-                .collect::<Vec<_>>();
+            shapes = Vec::with_capacity(output_names.len());
+            for n in &output_names {
+                match outputs.get(n.as_str()).map(|v| v.try_extract_tensor::<f32>()) {
+                    Some(Ok((s, _))) => {
+                        shapes.push((n.clone(), s.iter().map(|&d| d.max(0) as usize).collect()))
+                    }
+                    Some(Err(e)) => {
+                        return Err(startup(model, format!("output {n} is not a float32 tensor: {e}")));
+                    }
+                    None => {
+                        return Err(startup(
+                            model,
+                            format!("output {n} missing after the warm-up run"),
+                        ));
+                    }
+                }
+            }
         }
         let layout = pipeline::detect_layout(&shapes, cfg.layout).map_err(|e| startup(model, e))?;
 
