@@ -162,6 +162,18 @@ pub fn preprocess_rgb8(
     norm: &Normalization,
     out: &mut [f32],
 ) -> Result<(), String> {
+    preprocess_rgb8_with(rgb, t, Some(pad_value), norm, out)
+}
+
+/// As [`preprocess_rgb8`], but with `pad_value = None` the padding is left as it is in `out`
+/// (a caller that reuses one buffer for frames of one size fills it once).
+pub fn preprocess_rgb8_with(
+    rgb: &[u8],
+    t: &InputTransform,
+    pad_value: Option<u8>,
+    norm: &Normalization,
+    out: &mut [f32],
+) -> Result<(), String> {
     let (sw, sh) = (t.src_width as usize, t.src_height as usize);
     let (iw, ih) = (t.input_width as usize, t.input_height as usize);
     if rgb.len() != sw * sh * 3 {
@@ -190,6 +202,7 @@ pub fn preprocess_rgb8(
     let (g_plane, b_plane) = rest.split_at_mut(plane);
     let planes = [r_plane, g_plane, b_plane];
     for (c, p) in planes.into_iter().enumerate() {
+        let Some(pad_value) = pad_value else { break };
         let pad = lut[c][pad_value as usize];
         for (y, row) in p.chunks_exact_mut(iw).enumerate() {
             if y < pt || y >= pt + rh {
@@ -318,5 +331,11 @@ mod tests {
         assert!((out[2] * 255.0 - 100.0).abs() < 1e-3);
         assert!(preprocess_rgb8(&rgb[1..], &t, 114, &Normalization::UNIT, &mut out).is_err());
         assert!(preprocess_rgb8(&rgb, &t, 114, &Normalization::UNIT, &mut out[1..]).is_err());
+        // Without padding the pad cells keep what they had.
+        let t = InputTransform::letterbox(4, 2, 4, 4);
+        let mut out = vec![-7.0f32; 3 * 16];
+        preprocess_rgb8_with(&rgb[..24], &t, None, &Normalization::UNIT, &mut out).expect("fits");
+        assert_eq!((out[0], out[3 * 4 + 3]), (-7.0, -7.0));
+        assert_eq!(out[4], 0.0);
     }
 }

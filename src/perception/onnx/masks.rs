@@ -152,16 +152,22 @@ pub fn assemble_mask(
     let row_hi = ys.iter().map(|t| t.1).max().unwrap_or(0) + 1;
     let logits = protos.logits(coeffs, row_lo..row_hi, col_lo..col_hi);
     let lw = col_hi - col_lo;
-    let at = |r: usize, c: usize| logits[(r - row_lo) * lw + (c - col_lo)];
-    let mut bits = Vec::with_capacity(roi.w as usize * roi.h as usize);
-    let mut top = vec![0f32; xs.len()];
-    let mut bottom = vec![0f32; xs.len()];
-    for &(y0, y1, wy) in &ys {
-        for (i, &(x0, x1, wx)) in xs.iter().enumerate() {
-            top[i] = at(y0, x0) + (at(y0, x1) - at(y0, x0)) * wx;
-            bottom[i] = at(y1, x0) + (at(y1, x1) - at(y1, x0)) * wx;
+    // Separable: interpolate every prototype row of the region along x once (one value per
+    // frame column), then each pixel is one lerp between two of those rows.
+    let mut along_x = vec![0f32; (row_hi - row_lo) * xs.len()];
+    for (r, out) in along_x.chunks_exact_mut(xs.len()).enumerate() {
+        let row = &logits[r * lw..(r + 1) * lw];
+        for (o, &(x0, x1, wx)) in out.iter_mut().zip(&xs) {
+            let (a, b) = (row[x0 - col_lo], row[x1 - col_lo]);
+            *o = a + (b - a) * wx;
         }
-        bits.extend(top.iter().zip(&bottom).map(|(a, b)| a + (b - a) * wy > logit_cut));
+    }
+    let mut bits = Vec::with_capacity(roi.w as usize * roi.h as usize);
+    let n = xs.len();
+    for &(y0, y1, wy) in &ys {
+        let top = &along_x[(y0 - row_lo) * n..(y0 - row_lo + 1) * n];
+        let bottom = &along_x[(y1 - row_lo) * n..(y1 - row_lo + 1) * n];
+        bits.extend(top.iter().zip(bottom).map(|(a, b)| a + (b - a) * wy > logit_cut));
     }
     Mask {
         frame_width: fw,

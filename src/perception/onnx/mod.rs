@@ -102,6 +102,8 @@ pub struct OnnxDetector {
     pad_value: u8,
     params: PostParams,
     input: Vec<f32>,
+    /// The transform whose padding `input` holds (none after the warm-up's blank input).
+    padded_for: Option<InputTransform>,
     last_times: StageTimes,
     provider: &'static str,
 }
@@ -314,6 +316,7 @@ impl OnnxDetector {
                 variances: cfg.yolact_variances,
             },
             input,
+            padded_for: None,
             last_times: StageTimes::default(),
             provider: cfg.execution_provider.kind(),
         })
@@ -361,7 +364,10 @@ impl OnnxDetector {
             self.input_width,
             self.input_height,
         );
-        letterbox::preprocess_rgb8(&image.data, &t, self.pad_value, &self.norm, &mut self.input)?;
+        // The padding depends only on the transform: fill it when the frame size changes.
+        let pad = (self.padded_for != Some(t)).then_some(self.pad_value);
+        letterbox::preprocess_rgb8_with(&image.data, &t, pad, &self.norm, &mut self.input)?;
+        self.padded_for = Some(t);
         Ok(t)
     }
 
