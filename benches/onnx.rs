@@ -115,6 +115,17 @@ impl Stages {
     }
 }
 
+/// Per-stage medians over rounds.
+fn combine(rounds: &[Stages]) -> Stages {
+    let m = |f: fn(&Stages) -> f64| median(rounds.iter().map(f).collect());
+    Stages {
+        pre_ms: m(|s| s.pre_ms),
+        infer_ms: m(|s| s.infer_ms),
+        post_ms: m(|s| s.post_ms),
+        cpu_ms: m(|s| s.cpu_ms),
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
@@ -146,6 +157,8 @@ fn ours(det: &mut OnnxDetector, image: &ColorImage, iters: usize) -> Stages {
 }
 
 fn python(model: &Path, image: &Path, iters: usize) -> Option<Stages> {
+    // Python's per-frame medians and CPU time come from the script; its warm-up (2 frames)
+    // is outside the timed frames, as ours is (the detector warmed up at start).
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_onnx_python.py");
     let out = Command::new("python3")
         .arg(script)
@@ -294,14 +307,19 @@ fn main() {
         if stages_only {
             continue;
         }
-        // End to end, ours and Python back to back (ours, Python, ours; best of our two).
-        let iters = if quick { 3 } else { 15 };
+        // End to end, ours and Python back to back in alternating rounds (ours, Python, ours,
+        // Python, ...), each side the median of its round medians, so load changes hit both.
+        let (rounds, iters) = if quick { (1, 3) } else { (4, 6) };
         let load_before = load_average();
-        let a = ours(&mut det, &image, iters);
-        let py = python(&model, &image_path, iters);
-        let b = ours(&mut det, &image, iters);
-        let our = if a.total() <= b.total() { a } else { b };
-        table.push((size, our, py, load_before, load_average()));
+        let (mut our_rounds, mut py_rounds) = (Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            our_rounds.push(ours(&mut det, &image, iters));
+            if let Some(p) = python(&model, &image_path, iters) {
+                py_rounds.push(p);
+            }
+        }
+        let py = (!py_rounds.is_empty()).then(|| combine(&py_rounds));
+        table.push((size, combine(&our_rounds), py, load_before, load_average()));
     }
 
     println!(
