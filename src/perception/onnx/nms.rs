@@ -18,7 +18,13 @@ pub fn iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
 /// Indices of `scores` sorted by descending score; ties keep index order. NaN scores go last.
 pub fn order_by_score(scores: &[f32]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]).then(i.cmp(&j)));
+    order.sort_by(|&i, &j| {
+        let (a, b) = (scores[i], scores[j]);
+        a.is_nan()
+            .cmp(&b.is_nan())
+            .then_with(|| b.total_cmp(&a))
+            .then(i.cmp(&j))
+    });
     order
 }
 
@@ -128,6 +134,13 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn nan_scores_sort_last_and_ties_keep_index_order() {
+        let order = order_by_score(&[0.5, f32::NAN, 0.9, 0.5, -f32::NAN, 0.1]);
+        assert_eq!(&order[..4], [2, 0, 3, 5]);
+        assert!(order[4..].contains(&1) && order[4..].contains(&4));
     }
 
     #[test]

@@ -105,8 +105,8 @@ pub fn detect(
         let order: Vec<usize> = order.into_iter().map(|k| live[k]).collect();
         for i in fast_nms(&boxes, &order, params.iou_threshold) {
             let score = rows[i][class + 1];
-            if score > params.conf_threshold {
-                let b = boxes[i];
+            let b = boxes[i];
+            if score > params.conf_threshold && b.iter().all(|v| v.is_finite()) {
                 found.push(Candidate {
                     bbox_input: [
                         b[0] * input_width as f32,

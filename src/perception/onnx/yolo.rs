@@ -40,7 +40,8 @@ impl YoloShape {
 }
 
 /// All anchors whose best class score exceeds `conf_threshold`, in anchor order. The best
-/// class is the first one with the highest score.
+/// class is the first one with the highest score. NaN scores never pass; anchors with a
+/// non-finite box are dropped.
 ///
 /// Errors when `output0` does not hold `shape.rows() * shape.num_anchors` values.
 pub fn candidates(output0: &[f32], shape: &YoloShape, conf_threshold: f32) -> Result<Vec<Candidate>, String> {
@@ -58,8 +59,8 @@ pub fn candidates(output0: &[f32], shape: &YoloShape, conf_threshold: f32) -> Re
     // Channel-major: a pass per class row over contiguous memory keeps the best score per
     // anchor (a branch-free max the compiler vectorises); the class is found afterwards, only
     // for the anchors above the threshold.
-    let mut best = output0[4 * n..5 * n].to_vec();
-    for c in 1..shape.num_classes {
+    let mut best = vec![f32::NEG_INFINITY; n];
+    for c in 0..shape.num_classes {
         let row = &output0[(4 + c) * n..(5 + c) * n];
         for (b, &s) in best.iter_mut().zip(row) {
             *b = if s > *b { s } else { *b };
@@ -72,6 +73,9 @@ pub fn candidates(output0: &[f32], shape: &YoloShape, conf_threshold: f32) -> Re
                 .position(|c| output0[(4 + c) * n + i] == score)
                 .unwrap_or(0) as u32;
             let (cx, cy, w, h) = (output0[i], output0[n + i], output0[2 * n + i], output0[3 * n + i]);
+            if ![cx, cy, w, h].iter().all(|v| v.is_finite()) {
+                continue;
+            }
             out.push(Candidate {
                 bbox_input: [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0],
                 score,
@@ -152,6 +156,21 @@ mod tests {
         // Anchor 2 overlaps anchor 0 (same class) and goes; anchor 3 stays.
         assert_eq!(d.iter().map(|c| c.anchor).collect::<Vec<_>>(), [0, 3]);
         assert_eq!(decode(&t, &shape, 0.25, 0.5, 1).expect("fits").len(), 1);
+    }
+
+    #[test]
+    fn nan_scores_and_non_finite_boxes_are_dropped() {
+        let (t, shape) = tensor(&[
+            ([10.0, 10.0, 2.0, 2.0], vec![f32::NAN, 0.9], vec![]),
+            ([f32::NAN, 10.0, 2.0, 2.0], vec![0.9, 0.1], vec![]),
+            ([10.0, 10.0, f32::INFINITY, 2.0], vec![0.9, 0.1], vec![]),
+            ([20.0, 20.0, 2.0, 2.0], vec![f32::NAN, f32::NAN], vec![]),
+        ]);
+        let c = candidates(&t, &shape, 0.5).expect("fits");
+        assert_eq!(
+            c.iter().map(|c| (c.anchor, c.class_id)).collect::<Vec<_>>(),
+            [(0, 1)]
+        );
     }
 
     #[test]
