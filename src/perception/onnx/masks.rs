@@ -181,6 +181,84 @@ pub fn assemble_mask(
 mod tests {
     use super::*;
 
+    /// Brute force: the full-resolution logit image computed naively at every frame pixel
+    /// (map the centre to input, to cells, clamp, four taps, Σ_k c_k P_k at each tap), then
+    /// the box cut. Random prototypes, coefficients, frame sizes, letterbox or stretch, boxes
+    /// partly outside the frame.
+    #[test]
+    fn region_limited_separable_masks_match_brute_force_on_random_inputs() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for round in 0..60 {
+            let (fw, fh) = (rng.random_range(8..90u32), rng.random_range(8..90u32));
+            let (iw, ih) = (rng.random_range(2..12u32) * 8, rng.random_range(2..12u32) * 8);
+            let (pw, ph) = ((iw / 4) as usize, (ih / 4) as usize);
+            let k = rng.random_range(1..5usize);
+            let layout = if round % 2 == 0 {
+                ProtoLayout::Chw
+            } else {
+                ProtoLayout::Hwc
+            };
+            let data: Vec<f32> = (0..k * pw * ph).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let protos = Protos {
+                data: &data,
+                channels: k,
+                height: ph,
+                width: pw,
+                layout,
+            };
+            let at = |c: usize, r: usize, x: usize| match layout {
+                ProtoLayout::Chw => data[(c * ph + r) * pw + x],
+                ProtoLayout::Hwc => data[(r * pw + x) * k + c],
+            };
+            let coeffs: Vec<f32> = (0..k).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let t = if round % 3 == 0 {
+                InputTransform::stretch(fw, fh, iw, ih)
+            } else {
+                InputTransform::letterbox(fw, fh, iw, ih)
+            };
+            let x0 = rng.random_range(-10.0..fw as f32);
+            let y0 = rng.random_range(-10.0..fh as f32);
+            let (u0, v0) = t.input_from_frame(x0, y0);
+            let (u1, v1) =
+                t.input_from_frame(x0 + rng.random_range(0.0..60.0), y0 + rng.random_range(0.0..60.0));
+            let bbox = t.box_to_frame([u0, v0, u1, v1]);
+            let threshold = rng.random_range(0.2..0.8f32);
+            let m = assemble_mask(&protos, &coeffs, bbox, &t, threshold);
+            for y in 0..fh {
+                for x in 0..fw {
+                    let (cxp, cyp) = (x as f32 + 0.5, y as f32 + 0.5);
+                    let in_box = cxp >= bbox[0] && cxp < bbox[2] && cyp >= bbox[1] && cyp < bbox[3];
+                    let (u, v) = t.input_from_frame(cxp, cyp);
+                    let (sx, sy) = (u * pw as f32 / iw as f32, v * ph as f32 / ih as f32);
+                    let (px, py) = ((sx - 0.5).max(0.0), (sy - 0.5).max(0.0));
+                    let (ix0, iy0) = (
+                        (px.floor() as usize).min(pw - 1),
+                        (py.floor() as usize).min(ph - 1),
+                    );
+                    let (ix1, iy1) = ((ix0 + 1).min(pw - 1), (iy0 + 1).min(ph - 1));
+                    let (wx, wy) = (
+                        (px - ix0 as f32).clamp(0.0, 1.0),
+                        (py - iy0 as f32).clamp(0.0, 1.0),
+                    );
+                    let logit = |r: usize, c: usize| (0..k).map(|ch| coeffs[ch] * at(ch, r, c)).sum::<f32>();
+                    let top = logit(iy0, ix0) + (logit(iy0, ix1) - logit(iy0, ix0)) * wx;
+                    let bot = logit(iy1, ix0) + (logit(iy1, ix1) - logit(iy1, ix0)) * wx;
+                    let value = top + (bot - top) * wy;
+                    let cut = (threshold / (1.0 - threshold)).ln();
+                    // Values within float noise of the cut may go either way.
+                    if (value - cut).abs() > 1e-4 {
+                        assert_eq!(
+                            m.contains(x, y),
+                            in_box && value > cut,
+                            "round {round} pixel ({x}, {y})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn pixel_range_uses_pixel_centres() {
         assert_eq!(pixel_range([10.0, 20.0, 15.0, 22.0], 100, 100), (10, 15, 20, 22));
@@ -268,8 +346,8 @@ mod tests {
                 assert_eq!(m.contains(x, y), x >= 5, "pixel ({x}, {y})");
             }
         }
-        // A higher threshold moves the edge right: sigmoid > 0.9 <=> logit > ln 9 = 2.197,
-        // -3 + 4 p > 2.197 <=> p > 1.299 > 1 (clamped): nothing.
+        // sigmoid > 0.9 <=> logit > ln 9 = 2.197, but the logit never exceeds the right
+        // column's +1 (the weight is clamped at the border): nothing.
         assert_eq!(
             assemble_mask(&protos, &[1.0], [0.0, 0.0, 8.0, 4.0], &t, 0.9).count(),
             0
