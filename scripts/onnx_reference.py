@@ -10,7 +10,7 @@ Usage:
     onnx_reference.py MODEL IMAGE.png [IMAGE.png ...] [--conf 0.25] [--iou 0.45]
                       [--max-det 100] [--threads 2] [--mask-threshold 0.5]
 Prints JSON: {"results": [{"image": ..., "detections": [{"class_id", "score", "bbox",
-"mask_pixels"}]}]}. Needs: numpy, onnxruntime (pip install onnxruntime==1.31.1 numpy).
+"mask_pixels", "mask_centroid"}]}]}. Needs: numpy, onnxruntime (pip install onnxruntime==1.31.1 numpy).
 """
 
 import argparse
@@ -141,19 +141,20 @@ def postprocess(out0, out1, t, conf=0.25, iou_thr=0.45, max_det=100, mask_thresh
               float(np.clip((b[2] - t["pl"]) / t["sx"], 0, t["w"])), float(np.clip((b[3] - t["pt"]) / t["sy"], 0, t["h"]))]
         det = {"class_id": int(cand_cls[i]), "score": float(cand_scores[i]), "bbox": fb}
         if out1 is not None:
-            det["mask_pixels"] = mask_pixels(out1[0], rows[4 + nc:, idx[i]], fb, t, mask_threshold)
+            det["mask_pixels"], det["mask_centroid"] = mask_pixels(out1[0], rows[4 + nc:, idx[i]], fb, t, mask_threshold)
         dets.append(det)
     return dets
 
 
 def mask_pixels(protos, coeffs, fb, t, threshold):
-    """Pixels whose centre is in the box and whose bilinearly sampled logit exceeds the cut."""
+    """Count and centroid (x, y) of the pixels whose centre is in the box and whose bilinearly
+    sampled logit exceeds the cut."""
     k, ph, pw = protos.shape
     first = lambda v, m: min(max(int(np.ceil(v - 0.5)), 0), m)
     c0, c1 = first(fb[0], t["w"]), max(first(fb[2], t["w"]), first(fb[0], t["w"]))
     r0, r1 = first(fb[1], t["h"]), max(first(fb[3], t["h"]), first(fb[1], t["h"]))
     if c1 <= c0 or r1 <= r0:
-        return 0
+        return 0, None
     logits = np.tensordot(coeffs.astype(np.float32), protos, axes=(0, 0))
 
     def taps(centres, scale, pad, cells_per_input, n):
@@ -168,7 +169,10 @@ def mask_pixels(protos, coeffs, fb, t, threshold):
     bot = logits[y1][:, x0] + (logits[y1][:, x1] - logits[y1][:, x0]) * wx[None, :]
     val = top + (bot - top) * wy[:, None]
     cut = np.log(threshold / (1 - threshold))
-    return int((val > cut).sum())
+    ys, xs = np.nonzero(val > cut)
+    if len(xs) == 0:
+        return 0, None
+    return int(len(xs)), [float(xs.mean() + c0), float(ys.mean() + r0)]
 
 
 def make_session(model, threads):

@@ -535,7 +535,7 @@ fn coco_640_finds_cups_and_bowls_on_the_tabletop_frames() {
 /// Our scores, boxes and mask sizes against Python onnxruntime with the same preprocessing
 /// and decoding (`scripts/onnx_reference.py`), on the same model at 640 and 320.
 /// Tolerances: score 2e-3 (two builds of one runtime, float summation order), box 0.5 px,
-/// mask pixel count 1 % (pixels on the 0.5 boundary).
+/// mask pixel count 1 % and centroid 0.5 px (pixels on the 0.5 boundary).
 #[test]
 fn scores_boxes_and_masks_match_python_onnxruntime() {
     for model in ["yolov5s-seg-coco-640.onnx", "yolov5s-seg-coco-320.onnx"] {
@@ -595,6 +595,23 @@ fn scores_boxes_and_masks_match_python_onnxruntime() {
                     assert!(
                         (f64::from(*v) - t["bbox"][k].as_f64().expect("bbox")).abs() < 0.5,
                         "{ctx}"
+                    );
+                }
+                if o.mask.count() > 0 {
+                    let n = o.mask.count() as f64;
+                    let (sx, sy) = o
+                        .mask
+                        .pixels()
+                        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x as f64, b + y as f64));
+                    let (cx, cy) = (sx / n, sy / n);
+                    let c = &t["mask_centroid"];
+                    let (tx, ty) = (
+                        c[0].as_f64().expect("centroid x"),
+                        c[1].as_f64().expect("centroid y"),
+                    );
+                    assert!(
+                        (cx - tx).abs() < 0.5 && (cy - ty).abs() < 0.5,
+                        "{ctx}: centroid {cx},{cy}"
                     );
                 }
                 let their_mask = t["mask_pixels"].as_f64().expect("mask_pixels");
