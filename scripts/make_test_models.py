@@ -13,6 +13,7 @@ writes into OUTDIR:
                      [1,3,h,w] with ultralytics metadata names / imgsz [64, 64] / stride / task
   yolact.onnx        YOLACT: loc [1,4,4], conf [1,4,3], mask [1,4,2], priors [4,4],
                      proto [1,16,16,2] (HWC), input [1,3,64,64]
+  yolact_nopriors.onnx  the same without priors (4 priors generated from the config)
   unknown.onnx       outputs logits [1, 1000] and feat [1, 3]: no known layout
   two_inputs.onnx    two inputs: not an image model
 Needs the `onnx` and `numpy` packages (pip install onnx numpy).
@@ -122,6 +123,18 @@ def main():
             ("loc", loc[None]), ("conf", conf[None]), ("mask", coeffs[None]), ("priors", priors), ("proto", proto_hwc[None]),
         ]),
         os.path.join(out, "yolact.onnx"),
+    )
+
+    # YOLACT without priors: pickcell generates them (yolact_priors: one 2x2 level, scale 32 of
+    # max size 64, aspect 1): centres (0.25|0.75, 0.25|0.75), width = height = 0.5.
+    loc4 = np.zeros((4, 4), dtype=np.float32)
+    conf4 = np.array([[0.1, 0.0, 0.9], [0.9, 0.05, 0.05], [0.9, 0.05, 0.05], [0.4, 0.6, 0.0]], dtype=np.float32)
+    coeffs4 = np.array([[1, 0], [0, 1], [0, 1], [0, 1]], dtype=np.float32)
+    onnx.save(
+        graph_with_constants("yolact_nopriors", [1, 3, 64, 64], [
+            ("loc", loc4[None]), ("conf", conf4[None]), ("mask", coeffs4[None]), ("proto", proto_hwc[None]),
+        ]),
+        os.path.join(out, "yolact_nopriors.onnx"),
     )
 
     onnx.save(

@@ -129,6 +129,7 @@ use std::path::{Path, PathBuf};
 
 use pickcell::perception::onnx::{
     ExecutionProviderConfig, InferenceThread, LabelsConfig, LayoutChoice, OnnxConfig, OnnxDetector,
+    YolactPriors,
 };
 use pickcell::perception::{Detection, Detector, PerceptionError};
 use pickcell_camera::{ColorImage, DepthImage, Frame, Intrinsics};
@@ -292,6 +293,44 @@ fn yolact_decodes_priors_fast_nms_and_hwc_prototypes_exactly() {
         }
     }
     assert_eq!(d[0].class_name, "can");
+}
+
+/// A YOLACT export without priors: refused without `yolact_priors` (the error says what is
+/// missing), decoded with them. Prior 0 (centre 0.25, 0.25, size 0.5) is class 1 at 0.9:
+/// relative [0, 0, 0.5, 0.5], input [0, 0, 32, 32], frame [0, 0, 64, 48], its mask the
+/// prototype block left of input x 32 = the whole box. Prior 3 is class 0 at 0.6, frame
+/// [64, 48, 128, 96], constant prototype: the whole box.
+#[test]
+fn yolact_without_priors_uses_generated_priors() {
+    let Some(model) = synthetic("yolact_nopriors.onnx") else {
+        return;
+    };
+    let mut cfg = OnnxConfig::new(model);
+    cfg.labels = Some(LabelsConfig::List {
+        names: vec!["paper".into(), "can".into()],
+    });
+    let text = startup_error(&cfg);
+    assert!(text.contains("neither priors nor decoded boxes"), "{text}");
+    cfg.yolact_priors = Some(YolactPriors {
+        max_size_px: 64.0,
+        feature_sizes: vec![[2, 2]],
+        scales_px: vec![32.0],
+        aspect_ratios: vec![1.0],
+        square_anchors: true,
+    });
+    let mut det = OnnxDetector::new(&cfg).expect("loads");
+    let d = det.detect(&frame_of(grey(128, 96), 1)).expect("decodes");
+    assert_eq!(
+        summary(&d),
+        [
+            (1, 0.9, [0.0, 0.0, 64.0, 48.0], 64 * 48),
+            (0, 0.6, [64.0, 48.0, 128.0, 96.0], 64 * 48)
+        ]
+    );
+    // A prior layout of the wrong count is refused.
+    cfg.yolact_priors = Some(YolactPriors::default());
+    let text = startup_error(&cfg);
+    assert!(text.contains("priors (generated from yolact_priors)"), "{text}");
 }
 
 #[test]

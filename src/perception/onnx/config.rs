@@ -77,6 +77,10 @@ pub struct OnnxConfig {
     /// YOLACT box variances `[centre, size]` used to decode `loc` against the priors.
     #[serde(default = "default_variances")]
     pub yolact_variances: [f32; 2],
+    /// YOLACT priors to generate, for exports that output neither `priors` nor decoded boxes
+    /// (the priors depend on the training config; see [`YolactPriors`]).
+    #[serde(default)]
+    pub yolact_priors: Option<YolactPriors>,
     /// A mask pixel is set when the mask probability there exceeds this (0..1).
     #[serde(default = "default_mask_threshold")]
     pub mask_threshold: f32,
@@ -133,6 +137,7 @@ impl OnnxConfig {
             max_detections: default_max_detections(),
             yolact_top_k: default_top_k(),
             yolact_variances: default_variances(),
+            yolact_priors: None,
             mask_threshold: default_mask_threshold(),
             warmup_runs: default_warmup(),
         }
@@ -180,6 +185,29 @@ impl OnnxConfig {
                 self.yolact_variances
             ));
         }
+        if let Some(p) = &self.yolact_priors {
+            if p.feature_sizes.is_empty() || p.feature_sizes.len() != p.scales_px.len() {
+                problems.push(format!(
+                    "{}: {} feature sizes but {} scales (one scale per level)",
+                    key("yolact_priors"),
+                    p.feature_sizes.len(),
+                    p.scales_px.len()
+                ));
+            }
+            if p.feature_sizes.iter().flatten().any(|n| *n == 0)
+                || p.aspect_ratios.is_empty()
+                || p.aspect_ratios
+                    .iter()
+                    .chain(&p.scales_px)
+                    .any(|v| !v.is_finite() || *v <= 0.0)
+                || !(p.max_size_px.is_finite() && p.max_size_px > 0.0)
+            {
+                problems.push(format!(
+                    "{}: sizes, scales, aspect ratios and max_size_px must be positive",
+                    key("yolact_priors")
+                ));
+            }
+        }
         if let Some([w, h]) = self.input_size_px
             && (w == 0 || h == 0 || w > 8192 || h > 8192)
         {
@@ -225,6 +253,59 @@ impl OnnxConfig {
             Ok(())
         } else {
             Err(problems)
+        }
+    }
+}
+
+/// How YOLACT lays out its priors (YOLACT's `make_priors`): for each prediction level with
+/// feature map `[height, width]` and scale `s` pixels, at each cell `(i, j)` (row-major) and each
+/// aspect ratio `a`: centre `((i + 0.5) / width, (j + 0.5) / height)`, width `s √a / max_size`,
+/// height `s / √a / max_size` (or the width again with `square_anchors`). The defaults are
+/// YOLACT's 550 base config: 19248 priors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct YolactPriors {
+    /// The training input size the scales are relative to (pixels).
+    #[serde(default = "default_max_size")]
+    pub max_size_px: f32,
+    /// `[height, width]` of each level's feature map.
+    #[serde(default = "default_feature_sizes")]
+    pub feature_sizes: Vec<[usize; 2]>,
+    /// One anchor scale per level, in pixels of `max_size_px`.
+    #[serde(default = "default_scales")]
+    pub scales_px: Vec<f32>,
+    /// Aspect ratios at every level.
+    #[serde(default = "default_aspect_ratios")]
+    pub aspect_ratios: Vec<f32>,
+    /// Height equals width (YOLACT's `use_square_anchors`).
+    #[serde(default = "default_true")]
+    pub square_anchors: bool,
+}
+
+fn default_max_size() -> f32 {
+    550.0
+}
+fn default_feature_sizes() -> Vec<[usize; 2]> {
+    vec![[69, 69], [35, 35], [18, 18], [9, 9], [5, 5]]
+}
+fn default_scales() -> Vec<f32> {
+    vec![24.0, 48.0, 96.0, 192.0, 384.0]
+}
+fn default_aspect_ratios() -> Vec<f32> {
+    vec![1.0, 0.5, 2.0]
+}
+fn default_true() -> bool {
+    true
+}
+
+impl Default for YolactPriors {
+    fn default() -> Self {
+        Self {
+            max_size_px: default_max_size(),
+            feature_sizes: default_feature_sizes(),
+            scales_px: default_scales(),
+            aspect_ratios: default_aspect_ratios(),
+            square_anchors: true,
         }
     }
 }

@@ -36,7 +36,7 @@ use pickcell_camera::{ColorImage, Frame};
 
 use crate::perception::{Detection, Detector, PerceptionError};
 
-pub use config::{ExecutionProviderConfig, LabelsConfig, LayoutChoice, OnnxConfig, TacoLevel};
+pub use config::{ExecutionProviderConfig, LabelsConfig, LayoutChoice, OnnxConfig, TacoLevel, YolactPriors};
 pub use letterbox::{InputTransform, Normalization, ResizeMode};
 pub use pipeline::{ModelLayout, PostParams, TensorView};
 pub use thread::{InferenceResult, InferenceThread};
@@ -102,6 +102,8 @@ pub struct OnnxDetector {
     pad_value: u8,
     params: PostParams,
     input: Vec<f32>,
+    /// YOLACT priors made from `yolact_priors`, appended to the outputs when decoding.
+    generated_priors: Option<RawTensor>,
     /// The transform whose padding `input` holds (none after the warm-up's blank input).
     padded_for: Option<InputTransform>,
     last_times: StageTimes,
@@ -240,6 +242,23 @@ impl OnnxDetector {
                 }
             }
         }
+        // YOLACT exports without priors: generate them from the config, as an extra "output".
+        let has_priors = output_names
+            .iter()
+            .any(|n| n.to_ascii_lowercase().contains("prior"));
+        let generated_priors = match &cfg.yolact_priors {
+            Some(p) if !has_priors && (output_names.len() >= 4 || cfg.layout == LayoutChoice::Yolact) => {
+                let data = yolact::make_priors(p);
+                let prior = RawTensor {
+                    name: "priors (generated from yolact_priors)".into(),
+                    shape: vec![data.len() / 4, 4],
+                    data,
+                };
+                shapes.push((prior.name.clone(), prior.shape.clone()));
+                Some(prior)
+            }
+            _ => None,
+        };
         let layout = pipeline::detect_layout(&shapes, cfg.layout).map_err(|e| startup(model, e))?;
 
         let labels = match (&cfg.labels, &metadata.names) {
@@ -316,6 +335,7 @@ impl OnnxDetector {
                 variances: cfg.yolact_variances,
             },
             input,
+            generated_priors,
             padded_for: None,
             last_times: StageTimes::default(),
             provider: cfg.execution_provider.kind(),
@@ -413,7 +433,11 @@ impl OnnxDetector {
         outputs: &[RawTensor],
         t: &InputTransform,
     ) -> Result<Vec<Detection>, PerceptionError> {
-        let views: Vec<TensorView<'_>> = outputs.iter().map(RawTensor::view).collect();
+        let views: Vec<TensorView<'_>> = outputs
+            .iter()
+            .chain(self.generated_priors.as_ref())
+            .map(RawTensor::view)
+            .collect();
         pipeline::postprocess(&self.layout, &views, t, &self.params, &self.labels)
             .map_err(PerceptionError::Inference)
     }
@@ -448,6 +472,7 @@ impl OnnxDetector {
             .iter()
             .zip(&datas)
             .map(|(shape, data)| TensorView { shape, data })
+            .chain(self.generated_priors.as_ref().map(RawTensor::view))
             .collect();
         let result = pipeline::postprocess(&self.layout, &views, t, &self.params, &self.labels)
             .map_err(|e| PerceptionError::Inference(format!("frame {seq}: {e}")));
