@@ -55,6 +55,8 @@ fn detector(model: &Path, conf: f32) -> Option<OnnxDetector> {
     match OnnxDetector::new(&cfg) {
         Ok(d) => Some(d),
         Err(e) => {
+            let ci = std::env::var("CI").is_ok_and(|v| v != "false" && v != "0");
+            assert!(!ci, "{}: {e}; CI must not skip the benchmark", model.display());
             eprintln!("SKIPPED {}: {e}", model.display());
             None
         }
