@@ -36,7 +36,7 @@ use pickcell_camera::{ColorImage, Frame};
 
 use crate::perception::{Detection, Detector, PerceptionError};
 
-pub use config::{ExecutionProviderConfig, LabelsConfig, LayoutChoice, OnnxConfig, TacoLevel};
+pub use config::{ExecutionProviderConfig, LabelsConfig, LayoutChoice, OnnxConfig, TacoLevel, YolactPriors};
 pub use letterbox::{InputTransform, Normalization, ResizeMode};
 pub use pipeline::{ModelLayout, PostParams, TensorView};
 pub use thread::{InferenceResult, InferenceThread};
@@ -65,6 +65,27 @@ pub struct StageTimes {
     pub postprocess: Duration,
 }
 
+/// One output tensor copied out of the runtime (for benchmarks and tools).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawTensor {
+    /// Output name.
+    pub name: String,
+    /// Dimensions.
+    pub shape: Vec<usize>,
+    /// Values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl RawTensor {
+    /// A borrowed view for [`pipeline::postprocess`].
+    pub fn view(&self) -> TensorView<'_> {
+        TensorView {
+            shape: &self.shape,
+            data: &self.data,
+        }
+    }
+}
+
 /// A detector running an ONNX model. Owns its session; one thread calls it (see [`thread`]).
 pub struct OnnxDetector {
     name: String,
@@ -81,6 +102,10 @@ pub struct OnnxDetector {
     pad_value: u8,
     params: PostParams,
     input: Vec<f32>,
+    /// YOLACT priors made from `yolact_priors`, appended to the outputs when decoding.
+    generated_priors: Option<RawTensor>,
+    /// The transform whose padding `input` holds (none after the warm-up's blank input).
+    padded_for: Option<InputTransform>,
     last_times: StageTimes,
     provider: &'static str,
 }
@@ -168,6 +193,23 @@ impl OnnxDetector {
                 ));
             }
         };
+        if !(1..=8192).contains(&input_width) || !(1..=8192).contains(&input_height) {
+            return Err(startup(
+                model,
+                format!("input size {input_width}x{input_height} is not in 1..=8192"),
+            ));
+        }
+        if let Some(stride) = metadata.stride.filter(|s| *s > 0)
+            && from_shape.is_none()
+            && (input_width % stride != 0 || input_height % stride != 0)
+        {
+            return Err(startup(
+                model,
+                format!(
+                    "input size {input_width}x{input_height} is not a multiple of the model's stride {stride}"
+                ),
+            ));
+        }
         let output_names: Vec<String> = session.outputs().iter().map(|o| o.name().to_string()).collect();
 
         // Warm-up on a blank input; the first run also gives the concrete output shapes.
@@ -182,17 +224,41 @@ impl OnnxDetector {
             let outputs = session
                 .run(ort::inputs![input_name.as_str() => view])
                 .map_err(|e| startup(model, format!("warm-up run failed: {e}")))?;
-            shapes = output_names
-                .iter()
-                .map(|n| {
-                    let shape = match outputs.get(n.as_str()).map(|v| v.try_extract_tensor::<f32>()) {
-                        Some(Ok((s, _))) => s.iter().map(|&d| d.max(0) as usize).collect(),
-                        _ => Vec::new(),
-                    };
-                    (n.clone(), shape)
-                })
-                .collect::<Vec<_>>();
+            shapes = Vec::with_capacity(output_names.len());
+            for n in &output_names {
+                match outputs.get(n.as_str()).map(|v| v.try_extract_tensor::<f32>()) {
+                    Some(Ok((s, _))) => {
+                        shapes.push((n.clone(), s.iter().map(|&d| d.max(0) as usize).collect()))
+                    }
+                    Some(Err(e)) => {
+                        return Err(startup(model, format!("output {n} is not a float32 tensor: {e}")));
+                    }
+                    None => {
+                        return Err(startup(
+                            model,
+                            format!("output {n} missing after the warm-up run"),
+                        ));
+                    }
+                }
+            }
         }
+        // YOLACT exports without priors: generate them from the config, as an extra "output".
+        let has_priors = output_names
+            .iter()
+            .any(|n| n.to_ascii_lowercase().contains("prior"));
+        let generated_priors = match &cfg.yolact_priors {
+            Some(p) if !has_priors && (output_names.len() >= 4 || cfg.layout == LayoutChoice::Yolact) => {
+                let data = yolact::make_priors(p);
+                let prior = RawTensor {
+                    name: "priors (generated from yolact_priors)".into(),
+                    shape: vec![data.len() / 4, 4],
+                    data,
+                };
+                shapes.push((prior.name.clone(), prior.shape.clone()));
+                Some(prior)
+            }
+            _ => None,
+        };
         let layout = pipeline::detect_layout(&shapes, cfg.layout).map_err(|e| startup(model, e))?;
 
         let labels = match (&cfg.labels, &metadata.names) {
@@ -269,6 +335,8 @@ impl OnnxDetector {
                 variances: cfg.yolact_variances,
             },
             input,
+            generated_priors,
+            padded_for: None,
             last_times: StageTimes::default(),
             provider: cfg.execution_provider.kind(),
         })
@@ -316,13 +384,62 @@ impl OnnxDetector {
             self.input_width,
             self.input_height,
         );
-        letterbox::preprocess_rgb8(&image.data, &t, self.pad_value, &self.norm, &mut self.input)?;
+        // The padding depends only on the transform: fill it when the frame size changes.
+        let pad = (self.padded_for != Some(t)).then_some(self.pad_value);
+        letterbox::preprocess_rgb8_with(&image.data, &t, pad, &self.norm, &mut self.input)?;
+        self.padded_for = Some(t);
         Ok(t)
     }
 
     /// The input tensor as last filled by [`OnnxDetector::preprocess`] (`[1, 3, H, W]`).
     pub fn input_tensor(&self) -> &[f32] {
         &self.input
+    }
+
+    /// Runs the model on the current input (as [`OnnxDetector::preprocess`] left it) and
+    /// copies the outputs out, in the session's output order.
+    pub fn infer_raw(&mut self) -> Result<Vec<RawTensor>, PerceptionError> {
+        let view = TensorRef::from_array_view((
+            [1usize, 3, self.input_height as usize, self.input_width as usize],
+            self.input.as_slice(),
+        ))
+        .map_err(|e| PerceptionError::Inference(format!("input tensor: {e}")))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => view])
+            .map_err(|e| PerceptionError::Inference(e.to_string()))?;
+        self.output_names
+            .iter()
+            .map(|name| {
+                let value = outputs
+                    .get(name.as_str())
+                    .ok_or_else(|| PerceptionError::Inference(format!("output {name} missing")))?;
+                let (shape, data) = value
+                    .try_extract_tensor::<f32>()
+                    .map_err(|e| PerceptionError::Inference(format!("output {name}: {e}")))?;
+                Ok(RawTensor {
+                    name: name.clone(),
+                    shape: shape.iter().map(|&d| d.max(0) as usize).collect(),
+                    data: data.to_vec(),
+                })
+            })
+            .collect()
+    }
+
+    /// Post-processes outputs (from [`OnnxDetector::infer_raw`] or made up) for a frame that
+    /// `t` mapped into the input.
+    pub fn postprocess(
+        &self,
+        outputs: &[RawTensor],
+        t: &InputTransform,
+    ) -> Result<Vec<Detection>, PerceptionError> {
+        let views: Vec<TensorView<'_>> = outputs
+            .iter()
+            .chain(self.generated_priors.as_ref())
+            .map(RawTensor::view)
+            .collect();
+        pipeline::postprocess(&self.layout, &views, t, &self.params, &self.labels)
+            .map_err(PerceptionError::Inference)
     }
 
     /// Runs the model on the current input and post-processes the outputs with `t`; `seq`
@@ -355,6 +472,7 @@ impl OnnxDetector {
             .iter()
             .zip(&datas)
             .map(|(shape, data)| TensorView { shape, data })
+            .chain(self.generated_priors.as_ref().map(RawTensor::view))
             .collect();
         let result = pipeline::postprocess(&self.layout, &views, t, &self.params, &self.labels)
             .map_err(|e| PerceptionError::Inference(format!("frame {seq}: {e}")));
