@@ -3,9 +3,13 @@
 //! - [`arm`]: the [`Arm`](arm::Arm) trait every backend implements, the robot state it reports
 //!   and the [`MotionHandle`](arm::MotionHandle) a motion returns.
 //! - [`kinematics`]: DH models of the UR family, forward kinematics (and the analytic IK).
+//! - [`rtde`]: the RTDE codec, connection and long-lived client (port 30004).
+//! - [`error`]: [`UrError`](error::UrError), the transports' errors.
 //!
 //! Everything reaches a robot over TCP with UR's own protocols (RTDE 30004, dashboard 29999,
 //! script port 30002/30003); the simulated controller speaks the same bytes on loopback.
 
 pub mod arm;
+pub mod error;
 pub mod kinematics;
+pub mod rtde;
