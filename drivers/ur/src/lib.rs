@@ -2,7 +2,8 @@
 //!
 //! - [`arm`]: the [`Arm`](arm::Arm) trait every backend implements, the robot state it reports
 //!   and the [`MotionHandle`](arm::MotionHandle) a motion returns.
-//! - [`kinematics`]: DH models of the UR family, forward kinematics (and the analytic IK).
+//! - [`kinematics`]: DH models of the UR family, forward kinematics, the analytic inverse (all
+//!   eight solutions, joint limits, TCP offset) and the UR pose-vector conversions.
 //! - [`rtde`]: the RTDE codec, connection and long-lived client (port 30004).
 //! - [`error`]: [`UrError`](error::UrError), the transports' errors.
 //!
