@@ -110,6 +110,16 @@ pub enum UrError {
         /// The whole reply line.
         reply: String,
     },
+    /// The dashboard refused a state-changing command because the robot is in Local mode.
+    #[error("{peer}: '{command}' refused, the robot is in Local mode: '{reply}'")]
+    NotInRemoteControl {
+        /// The address.
+        peer: String,
+        /// The command sent.
+        command: String,
+        /// The whole reply line.
+        reply: String,
+    },
     /// The output stream stopped: no package for this long.
     #[error("{peer}: RTDE stream stale, no data package for {after:?}")]
     Stale {

@@ -11,6 +11,9 @@
 //! script port 30002/30003); the simulated controller speaks the same bytes on loopback.
 
 pub mod arm;
+pub mod control;
+pub mod dashboard;
 pub mod error;
 pub mod kinematics;
 pub mod rtde;
+pub mod sim;
