@@ -8,7 +8,8 @@ use pickcell_ur::rtde::codec::{Package, RecipeSlot, ValueType};
 
 /// ur_rtde's default receive recipe on 5.11 (58 names).
 fn ur_rtde_receive_recipe() -> Vec<String> {
-    let mut names: Vec<String> = "timestamp,target_q,target_qd,target_qdd,target_current,target_moment,actual_q,\
+    let mut names: Vec<String> =
+        "timestamp,target_q,target_qd,target_qdd,target_current,target_moment,actual_q,\
         actual_qd,actual_current,joint_control_output,actual_TCP_pose,actual_TCP_speed,actual_TCP_force,\
         target_TCP_pose,target_TCP_speed,actual_digital_input_bits,joint_temperatures,actual_execution_time,\
         robot_mode,joint_mode,safety_mode,actual_tool_accelerometer,speed_scaling,target_speed_fraction,\
@@ -16,9 +17,9 @@ fn ur_rtde_receive_recipe() -> Vec<String> {
         actual_digital_output_bits,runtime_state,standard_analog_input0,standard_analog_input1,\
         standard_analog_output0,standard_analog_output1,robot_status_bits,safety_status_bits,ft_raw_wrench,\
         payload,payload_cog,payload_inertia,output_int_register_2"
-        .split(',')
-        .map(|s| s.trim().to_string())
-        .collect();
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .collect();
     names.extend((12..20).map(|i| format!("output_int_register_{i}")));
     names.extend((12..20).map(|i| format!("output_double_register_{i}")));
     names
@@ -31,7 +32,10 @@ async fn ur_rtde_receive_handshake_is_byte_exact() {
     raw.send(&hex("00 05 56 00 02")).await;
     assert_eq!(raw.next_bytes().await, hex("00 04 56 01"));
     raw.send(&hex("00 03 76")).await;
-    assert_eq!(raw.next_bytes().await, hex("00 13 76 00000005 0000000b 00000001 0001a71e"));
+    assert_eq!(
+        raw.next_bytes().await,
+        hex("00 13 76 00000005 0000000b 00000001 0001a71e")
+    );
     raw.send(&hex("00 03 76")).await;
     assert_eq!(raw.next_bytes().await.len(), 0x13);
 
@@ -43,9 +47,17 @@ async fn ur_rtde_receive_handshake_is_byte_exact() {
     assert_eq!(request.len(), 0x045c, "the captured request size");
     raw.send(&request).await;
     let reply = raw.next_bytes().await;
-    assert_eq!(&reply[..4], &hex("01 bc 4f 01")[..], "captured reply header: size 444, id 1");
+    assert_eq!(
+        &reply[..4],
+        &hex("01 bc 4f 01")[..],
+        "captured reply header: size 444, id 1"
+    );
     let types = std::str::from_utf8(&reply[4..]).expect("ascii");
-    assert_eq!(types.split(',').count(), 58, "one type per real name, none for the trailing comma");
+    assert_eq!(
+        types.split(',').count(),
+        58,
+        "one type per real name, none for the trailing comma"
+    );
     assert!(types.starts_with("DOUBLE,VECTOR6D,"));
     assert!(types.ends_with(",DOUBLE"));
 
@@ -53,7 +65,11 @@ async fn ur_rtde_receive_handshake_is_byte_exact() {
     assert_eq!(raw.next_bytes().await, hex("00 04 53 01"));
     for _ in 0..3 {
         let data = raw.next_bytes().await;
-        assert_eq!(&data[..4], &hex("04 9c 55 01")[..], "1180-byte data packages, recipe 1");
+        assert_eq!(
+            &data[..4],
+            &hex("04 9c 55 01")[..],
+            "1180-byte data packages, recipe 1"
+        );
     }
 }
 
@@ -61,10 +77,25 @@ async fn ur_rtde_receive_handshake_is_byte_exact() {
 async fn official_client_form_without_trailing_comma_and_types_in_order() {
     let sim = running_sim().await;
     let mut raw = Raw::connect(sim.addresses().rtde).await;
-    raw.send(&Package::RequestProtocolVersion { version: 2 }.encode().expect("encode")).await;
+    raw.send(
+        &Package::RequestProtocolVersion { version: 2 }
+            .encode()
+            .expect("encode"),
+    )
+    .await;
     assert_eq!(raw.next().await, Package::ProtocolVersionReply { accepted: true });
-    let names = ["timestamp", "actual_q", "robot_mode", "actual_tool_accelerometer", "runtime_state", "actual_digital_output_bits"];
-    let req = Package::SetupOutputs { frequency_hz: 125.0, names: names.iter().map(|s| s.to_string()).collect() };
+    let names = [
+        "timestamp",
+        "actual_q",
+        "robot_mode",
+        "actual_tool_accelerometer",
+        "runtime_state",
+        "actual_digital_output_bits",
+    ];
+    let req = Package::SetupOutputs {
+        frequency_hz: 125.0,
+        names: names.iter().map(|s| s.to_string()).collect(),
+    };
     raw.send(&req.encode().expect("encode")).await;
     let types = vec![
         RecipeSlot::Type(ValueType::Double),
@@ -74,7 +105,10 @@ async fn official_client_form_without_trailing_comma_and_types_in_order() {
         RecipeSlot::Type(ValueType::Uint32),
         RecipeSlot::Type(ValueType::Uint64),
     ];
-    assert_eq!(raw.next().await, Package::SetupOutputsReply { recipe_id: 1, types });
+    assert_eq!(
+        raw.next().await,
+        Package::SetupOutputsReply { recipe_id: 1, types }
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -96,7 +130,10 @@ async fn pause_is_answered_in_any_state_and_stops_the_stream() {
     // RTDEIOInterface's disconnect: P without ever having sent S.
     raw.send(&hex("00 03 50")).await;
     assert_eq!(raw.next_bytes().await, hex("00 04 50 01"));
-    let req = Package::SetupOutputs { frequency_hz: 500.0, names: vec!["timestamp".into()] };
+    let req = Package::SetupOutputs {
+        frequency_hz: 500.0,
+        names: vec!["timestamp".into()],
+    };
     raw.send(&req.encode().expect("encode")).await;
     let _ = raw.next().await;
     raw.send(&hex("00 03 53")).await;
@@ -129,9 +166,12 @@ async fn input_recipes_count_from_one_and_apply_before_start() {
     // RTDEIOInterface: V, then input recipes, never O or S.
     raw.send(&hex("00 05 56 00 02")).await;
     let _ = raw.next_bytes().await;
-    for (i, names) in ["input_int_register_23", "input_int_register_23,standard_digital_output_mask,standard_digital_output"]
-        .iter()
-        .enumerate()
+    for (i, names) in [
+        "input_int_register_23",
+        "input_int_register_23,standard_digital_output_mask,standard_digital_output",
+    ]
+    .iter()
+    .enumerate()
     {
         let mut pkg = ((names.len() + 3) as u16).to_be_bytes().to_vec();
         pkg.push(b'I');
@@ -159,15 +199,23 @@ async fn not_found_and_in_use_fill_their_slots() {
     let sim = running_sim().await;
     sim.set_in_use(&["input_int_register_3"]);
     let mut raw = Raw::connect(sim.addresses().rtde).await;
-    let req = Package::SetupOutputs { frequency_hz: 500.0, names: vec!["timestamp".into(), "bogus_field".into()] };
+    let req = Package::SetupOutputs {
+        frequency_hz: 500.0,
+        names: vec!["timestamp".into(), "bogus_field".into()],
+    };
     raw.send(&req.encode().expect("encode")).await;
     match raw.next().await {
         Package::SetupOutputsReply { types, .. } => {
-            assert_eq!(types, vec![RecipeSlot::Type(ValueType::Double), RecipeSlot::NotFound]);
+            assert_eq!(
+                types,
+                vec![RecipeSlot::Type(ValueType::Double), RecipeSlot::NotFound]
+            );
         }
         other => panic!("{other:?}"),
     }
-    let req = Package::SetupInputs { names: vec!["input_int_register_2".into(), "input_int_register_3".into()] };
+    let req = Package::SetupInputs {
+        names: vec!["input_int_register_2".into(), "input_int_register_3".into()],
+    };
     raw.send(&req.encode().expect("encode")).await;
     assert_eq!(
         raw.next().await,
@@ -178,12 +226,43 @@ async fn not_found_and_in_use_fill_their_slots() {
     );
     // An input field owned by one connection is IN_USE for another, and free once it closes.
     let mut owner = Raw::connect(sim.addresses().rtde).await;
-    owner.send(&Package::SetupInputs { names: vec!["speed_slider_mask".into()] }.encode().expect("e")).await;
-    assert!(matches!(owner.next().await, Package::SetupInputsReply { recipe_id: 1, .. }));
-    raw.send(&Package::SetupInputs { names: vec!["speed_slider_mask".into()] }.encode().expect("e")).await;
-    assert!(matches!(raw.next().await, Package::SetupInputsReply { recipe_id: 0, .. }));
+    owner
+        .send(
+            &Package::SetupInputs {
+                names: vec!["speed_slider_mask".into()],
+            }
+            .encode()
+            .expect("e"),
+        )
+        .await;
+    assert!(matches!(
+        owner.next().await,
+        Package::SetupInputsReply { recipe_id: 1, .. }
+    ));
+    raw.send(
+        &Package::SetupInputs {
+            names: vec!["speed_slider_mask".into()],
+        }
+        .encode()
+        .expect("e"),
+    )
+    .await;
+    assert!(matches!(
+        raw.next().await,
+        Package::SetupInputsReply { recipe_id: 0, .. }
+    ));
     drop(owner);
     tokio::time::sleep(std::time::Duration::from_millis(100)).await;
-    raw.send(&Package::SetupInputs { names: vec!["speed_slider_mask".into()] }.encode().expect("e")).await;
-    assert!(matches!(raw.next().await, Package::SetupInputsReply { recipe_id: 1, .. }));
+    raw.send(
+        &Package::SetupInputs {
+            names: vec!["speed_slider_mask".into()],
+        }
+        .encode()
+        .expect("e"),
+    )
+    .await;
+    assert!(matches!(
+        raw.next().await,
+        Package::SetupInputsReply { recipe_id: 1, .. }
+    ));
 }

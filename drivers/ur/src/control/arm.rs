@@ -63,7 +63,7 @@ pub struct RtdeArmConfig {
 
 impl RtdeArmConfig {
     /// The defaults for a controller at `host`: standard ports, registers 24+, watchdog 0.5 s,
-    /// heartbeat every 20 ms.
+    /// heartbeat every 20 ms, stale after 100 periods (0.2 s at 500 Hz).
     pub fn new(host: impl Into<String>) -> Self {
         Self {
             host: host.into(),
@@ -78,7 +78,7 @@ impl RtdeArmConfig {
             reply_timeout: Duration::from_secs(2),
             motion_timeout: Duration::from_secs(120),
             program_start_timeout: Duration::from_secs(5),
-            stale_periods: 25,
+            stale_periods: 100,
         }
     }
 

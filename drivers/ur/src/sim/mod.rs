@@ -490,7 +490,10 @@ impl Drop for SimController {
 async fn tick_loop(shared: Arc<Shared>) {
     let period = Duration::from_secs_f64(1.0 / shared.config.rate_hz());
     let mut interval = tokio::time::interval(period);
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    // A late tick is skipped, not caught up in a burst: controller time then runs slow on a
+    // starved machine, but the program never sees a burst of cycles without the inputs that
+    // arrived meanwhile (which would trip a heartbeat watchdog unfairly).
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let started = Instant::now();
     let mut shutdown = shared.shutdown.subscribe();
     let mut faults = shared.config.faults.clone();

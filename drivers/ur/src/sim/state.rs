@@ -295,9 +295,19 @@ impl SimState {
         self.begin(m);
     }
 
-    /// Starts a linear TCP move to a TCP pose.
+    /// Starts a linear TCP move to a TCP pose. A target without IK ends the program, as a
+    /// runtime exception does on a controller.
     pub fn start_move_l(&mut self, target_tcp: PoseVector, speed: f64, accel: f64) {
         let from = pose_to_isometry(&self.tcp_pose());
+        let flange = pose_to_isometry(&target_tcp) * pose_to_isometry(&self.tcp_offset).inverse();
+        if let Err(e) = self.kin.inverse(&flange, &self.q) {
+            // A controller checks the target first: a runtime exception ends the program.
+            self.log(format!(
+                "runtime exception: movel target has no inverse kinematics: {e}"
+            ));
+            self.stop_program("runtime exception in movel");
+            return;
+        }
         let m = Motion::linear(
             from,
             pose_to_isometry(&target_tcp),

@@ -31,7 +31,10 @@ pub struct Raw {
 impl Raw {
     pub async fn connect(addr: std::net::SocketAddr) -> Self {
         let stream = TcpStream::connect(addr).await.expect("connect");
-        Self { stream, reader: PackageReader::new() }
+        Self {
+            stream,
+            reader: PackageReader::new(),
+        }
     }
 
     pub async fn send(&mut self, bytes: &[u8]) {
@@ -79,5 +82,8 @@ pub async fn eventually(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
 
 pub fn hex(s: &str) -> Vec<u8> {
     let clean: String = s.chars().filter(|c| c.is_ascii_hexdigit()).collect();
-    (0..clean.len()).step_by(2).map(|i| u8::from_str_radix(&clean[i..i + 2], 16).expect("hex")).collect()
+    (0..clean.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&clean[i..i + 2], 16).expect("hex"))
+        .collect()
 }
