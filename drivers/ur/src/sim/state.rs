@@ -675,6 +675,7 @@ impl SimState {
             let speed = self.in_double.get(o + 6).copied().unwrap_or_default();
             let accel = self.in_double.get(o + 7).copied().unwrap_or_default();
             let is_async = in_i(self, 1) != 0;
+            tracing::debug!(cmd, is_async, ?v6, speed, accel, "ur_rtde command");
             match cmd {
                 1 => self.start_move_j(v6, speed, accel),
                 3 => self.start_move_l(v6, speed, accel),
