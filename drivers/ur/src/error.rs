@@ -136,6 +136,12 @@ pub enum UrError {
         /// Why.
         reason: String,
     },
+    /// A configuration with problems; each names its key.
+    #[error("invalid robot configuration: {}", problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; "))]
+    InvalidConfig {
+        /// Every problem found.
+        problems: Vec<crate::config::ConfigProblem>,
+    },
     /// The client's background task has ended.
     #[error("the RTDE client task for {peer} has ended")]
     ClientGone {
