@@ -11,6 +11,10 @@
 //!   [`RtdeArm`](control::RtdeArm), the [`Arm`](arm::Arm) over them.
 //! - [`sim`]: the simulated controller behind `pickcell-ursim`.
 //! - [`config`]: [`RobotConfig`](config::RobotConfig), validated with every problem named.
+//! - [`fake`]: [`FakeArm`](fake::FakeArm), recording commands and injecting faults.
+//! - [`safety`]: safety rules as [`Arm`](arm::Arm) wrappers (state and stop latch, speed caps,
+//!   joint limits, workspace box) and their [`SafetyConfig`](safety::SafetyConfig).
+//! - [`io`]: the robot's digital I/O as a gripper's [`DigitalIo`](pickcell_gripper::DigitalIo).
 //!
 //! Everything reaches a robot over TCP with UR's own protocols (RTDE 30004, dashboard 29999,
 //! script port 30002/30003); the simulated controller speaks the same bytes on loopback.
@@ -20,6 +24,9 @@ pub mod config;
 pub mod control;
 pub mod dashboard;
 pub mod error;
+pub mod fake;
+pub mod io;
 pub mod kinematics;
 pub mod rtde;
+pub mod safety;
 pub mod sim;
