@@ -23,10 +23,18 @@ async fn rtde_receive(duration: Duration) -> anyhow::Result<()> {
     let mut conn = RtdeConnection::connect(&addr, Duration::from_secs(1), Duration::from_secs(1)).await?;
     conn.negotiate_protocol_version().await?;
     let version = conn.controller_version().await?;
-    let names: Vec<String> = ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "robot_mode", "safety_status_bits", "runtime_state"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let names: Vec<String> = [
+        "timestamp",
+        "actual_q",
+        "actual_qd",
+        "actual_TCP_pose",
+        "robot_mode",
+        "safety_status_bits",
+        "runtime_state",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     let rate = version.max_frequency_hz();
     conn.setup_outputs(rate, &names).await?;
     conn.start().await?;
@@ -58,7 +66,12 @@ async fn rtde_receive(duration: Duration) -> anyhow::Result<()> {
     let wall = last_wall.saturating_duration_since(t0_wall).as_secs_f64();
     let controller = last_ts - ts0;
     gaps_us.sort_unstable();
-    let pct = |p: f64| gaps_us.get(((gaps_us.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(0);
+    let pct = |p: f64| {
+        gaps_us
+            .get(((gaps_us.len() as f64 - 1.0) * p) as usize)
+            .copied()
+            .unwrap_or(0)
+    };
     println!("rtde_receive.rate_hz: {rate}");
     println!("rtde_receive.duration_s: {wall:.1}");
     println!("rtde_receive.received: {received}");
@@ -69,7 +82,10 @@ async fn rtde_receive(duration: Duration) -> anyhow::Result<()> {
     println!("rtde_receive.gap_p99_us: {}", pct(0.99));
     println!("rtde_receive.gap_p99_9_us: {}", pct(0.999));
     println!("rtde_receive.worst_gap_ms: {:.3}", worst_gap.as_secs_f64() * 1e3);
-    println!("rtde_receive.controller_clock_behind_wall_ms: {:.1}", (wall - controller) * 1e3);
+    println!(
+        "rtde_receive.controller_clock_behind_wall_ms: {:.1}",
+        (wall - controller) * 1e3
+    );
     sim.shutdown().await;
     Ok(())
 }
@@ -83,7 +99,11 @@ async fn command_to_motion_start(trials: usize) -> anyhow::Result<()> {
     let arm = RtdeArm::connect(cfg).await?;
     let mut watch = arm.rtde().subscribe();
     let home = arm.state()?.actual_q;
-    let params = MotionParams { speed: 1.0, acceleration: 10.0, blend_m: 0.0 };
+    let params = MotionParams {
+        speed: 1.0,
+        acceleration: 10.0,
+        blend_m: 0.0,
+    };
     let mut latencies = Vec::with_capacity(trials);
     for i in 0..trials {
         let mut target = home;
@@ -100,7 +120,10 @@ async fn command_to_motion_start(trials: usize) -> anyhow::Result<()> {
             if moving {
                 break Instant::now();
             }
-            anyhow::ensure!(sent.elapsed() < Duration::from_secs(2), "motion {i} did not start");
+            anyhow::ensure!(
+                sent.elapsed() < Duration::from_secs(2),
+                "motion {i} did not start"
+            );
         };
         latencies.push(started.duration_since(sent));
         handle.wait_timeout(Duration::from_secs(5)).await?;
@@ -108,9 +131,18 @@ async fn command_to_motion_start(trials: usize) -> anyhow::Result<()> {
     latencies.sort();
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     println!("command_to_motion_start.trials: {trials}");
-    println!("command_to_motion_start.p50_ms: {:.2}", ms(latencies[latencies.len() / 2]));
-    println!("command_to_motion_start.p95_ms: {:.2}", ms(latencies[latencies.len() * 95 / 100]));
-    println!("command_to_motion_start.max_ms: {:.2}", ms(latencies[latencies.len() - 1]));
+    println!(
+        "command_to_motion_start.p50_ms: {:.2}",
+        ms(latencies[latencies.len() / 2])
+    );
+    println!(
+        "command_to_motion_start.p95_ms: {:.2}",
+        ms(latencies[latencies.len() * 95 / 100])
+    );
+    println!(
+        "command_to_motion_start.max_ms: {:.2}",
+        ms(latencies[latencies.len() - 1])
+    );
     Ok(())
 }
 
@@ -118,12 +150,18 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
     let only = args.iter().skip(1).find(|a| !a.starts_with("--")).cloned();
-    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
     runtime.block_on(async {
         if only.as_deref().is_none_or(|o| "rtde_receive".contains(o)) {
             rtde_receive(Duration::from_secs(if quick { 10 } else { 600 })).await?;
         }
-        if only.as_deref().is_none_or(|o| "command_to_motion_start".contains(o)) {
+        if only
+            .as_deref()
+            .is_none_or(|o| "command_to_motion_start".contains(o))
+        {
             command_to_motion_start(if quick { 20 } else { 100 }).await?;
         }
         Ok(())

@@ -41,6 +41,9 @@ struct Args {
     /// Real-time interface port.
     #[arg(long, default_value_t = 30003)]
     realtime_port: u16,
+    /// Robotiq URCap socket port (0: none).
+    #[arg(long, default_value_t = 63352)]
+    robotiq_port: u16,
     /// Stop after this many seconds.
     #[arg(long)]
     duration_s: Option<f64>,
@@ -99,6 +102,7 @@ async fn main() -> anyhow::Result<()> {
     config.primary_port = args.primary_port;
     config.secondary_port = args.secondary_port;
     config.realtime_port = args.realtime_port;
+    config.robotiq_port = (args.robotiq_port != 0).then_some(args.robotiq_port);
     config.dh = dh;
     config.model_name = args.model.to_ascii_uppercase().trim_end_matches('E').to_string();
     if cb3 {
@@ -129,7 +133,7 @@ async fn main() -> anyhow::Result<()> {
         .await
         .context("starting the simulated controller")?;
     let a = sim.addresses();
-    tracing::info!(rtde = %a.rtde, dashboard = %a.dashboard, primary = %a.primary, secondary = %a.secondary, realtime = %a.realtime, "pickcell-ursim ready");
+    tracing::info!(rtde = %a.rtde, dashboard = %a.dashboard, primary = %a.primary, secondary = %a.secondary, realtime = %a.realtime, robotiq = ?a.robotiq, "pickcell-ursim ready");
     tokio::select! {
         _ = sim.wait() => {}
         _ = tokio::signal::ctrl_c() => tracing::info!("interrupted"),

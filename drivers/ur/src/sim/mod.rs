@@ -8,6 +8,9 @@
 //! their register protocols: pickcell's own (`def pickcell_control():`) and SDU ur_rtde's
 //! (`def rtde_control():`). Other scripts are accepted and end at once.
 //!
+//! With `robotiq_port` set it also serves the Robotiq 2F URCap socket (63352) through the
+//! gripper crate's emulator.
+//!
 //! Servers bind loopback addresses only (127.0.0.0/8): anything else is refused.
 
 mod dashboard_server;
@@ -32,6 +35,7 @@ use crate::arm::{Joints, RobotMode};
 use crate::error::UrError;
 use crate::kinematics::DhParams;
 use crate::rtde::ControllerVersion;
+use pickcell_gripper::robotiq::emulator::{EmulatorConfig, RobotiqEmulator};
 
 /// A fault to inject at a controller time.
 #[derive(Debug, Clone, PartialEq)]
@@ -155,6 +159,11 @@ pub struct SimConfig {
     pub in_use_fields: Vec<String>,
     /// Stop by itself after this long.
     pub duration: Option<Duration>,
+    /// Serve a Robotiq 2F URCap socket emulator on this port (63352 on a robot; 0: any free
+    /// port; `None`: no gripper).
+    pub robotiq_port: Option<u16>,
+    /// The emulated gripper.
+    pub robotiq: EmulatorConfig,
 }
 
 impl Default for SimConfig {
@@ -185,6 +194,8 @@ impl Default for SimConfig {
             stop_region: None,
             in_use_fields: Vec::new(),
             duration: None,
+            robotiq_port: Some(0),
+            robotiq: EmulatorConfig::default(),
         }
     }
 }
@@ -198,6 +209,7 @@ impl SimConfig {
         self.primary_port = 30001;
         self.secondary_port = 30002;
         self.realtime_port = 30003;
+        self.robotiq_port = Some(63352);
         self
     }
 
@@ -226,6 +238,8 @@ pub struct SimAddresses {
     pub secondary: SocketAddr,
     /// Real-time interface.
     pub realtime: SocketAddr,
+    /// The Robotiq URCap socket emulator, when served.
+    pub robotiq: Option<SocketAddr>,
 }
 
 /// Fault switches and RTDE field ownership, beside the state.
@@ -285,6 +299,7 @@ impl Shared {
 #[derive(Debug)]
 pub struct SimController {
     shared: Arc<Shared>,
+    robotiq: Option<RobotiqEmulator>,
     addresses: SimAddresses,
     tasks: Vec<JoinHandle<()>>,
     done: watch::Receiver<bool>,
@@ -337,6 +352,22 @@ impl SimController {
             primary: local(&primary, "primary")?,
             secondary: local(&secondary, "secondary")?,
             realtime: local(&realtime, "real-time")?,
+            robotiq: None,
+        };
+        let mut addresses = addresses;
+        let robotiq = match config.robotiq_port {
+            Some(port) => {
+                let addr = SocketAddr::new(config.host, port);
+                let emulator = RobotiqEmulator::spawn(addr, config.robotiq.clone())
+                    .await
+                    .map_err(|source| UrError::Connect {
+                        peer: format!("Robotiq emulator {addr} (bind)"),
+                        source,
+                    })?;
+                addresses.robotiq = Some(emulator.local_addr());
+                Some(emulator)
+            }
+            None => None,
         };
         let switches = Switches {
             in_use: config.in_use_fields.iter().cloned().collect(),
@@ -377,6 +408,7 @@ impl SimController {
         tracing::info!(?addresses, "pickcell-ursim listening");
         Ok(Self {
             shared,
+            robotiq,
             addresses,
             tasks,
             done,
@@ -386,6 +418,11 @@ impl SimController {
     /// The bound addresses.
     pub fn addresses(&self) -> SimAddresses {
         self.addresses
+    }
+
+    /// The Robotiq gripper emulator, when served (its snapshot, objects between the fingers).
+    pub fn robotiq(&self) -> Option<&RobotiqEmulator> {
+        self.robotiq.as_ref()
     }
 
     /// A copy of the controller state now.
@@ -471,6 +508,9 @@ impl SimController {
     /// Stops every server and the tick.
     pub async fn shutdown(mut self) {
         let _ = self.shared.shutdown.send(true);
+        if let Some(r) = self.robotiq.take() {
+            r.shutdown().await;
+        }
         for task in self.tasks.drain(..) {
             task.abort();
             let _ = task.await;
