@@ -405,6 +405,11 @@ async fn watchdog_stops_the_arm_when_the_client_dies() {
     assert!(died_at.elapsed() < Duration::from_secs(2));
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert_eq!(sim.state().q[0], q0, "and stays still");
+    assert!(
+        sim.log().iter().any(|l| l.contains("heartbeat lost")),
+        "{:?}",
+        sim.log()
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -425,6 +430,7 @@ async fn connect_refuses_a_powered_off_robot_and_local_mode_blocks_the_program()
         other => panic!("{other:?}"),
     }
     assert_eq!(sim.state().runtime, Runtime::Stopped);
+    assert!(sim.log().iter().any(|l| l.starts_with("C210")), "{:?}", sim.log());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

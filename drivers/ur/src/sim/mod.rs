@@ -262,6 +262,9 @@ struct Shared {
     drop_epoch: watch::Sender<u64>,
     shutdown: watch::Sender<bool>,
     next_conn: AtomicU64,
+    /// The controller's log (program starts and stops, faults), newest last, at most 256.
+    /// A std mutex: short sections, no `.await`.
+    log: Mutex<std::collections::VecDeque<String>>,
 }
 
 impl Shared {
@@ -384,6 +387,7 @@ impl SimController {
             drop_epoch,
             shutdown,
             next_conn: AtomicU64::new(1),
+            log: Mutex::new(std::collections::VecDeque::new()),
         });
         let tasks = vec![
             tokio::spawn(tick_loop(shared.clone())),
@@ -428,6 +432,17 @@ impl SimController {
     /// A copy of the controller state now.
     pub fn state(&self) -> SimState {
         self.shared.state().clone()
+    }
+
+    /// The controller's log so far (program starts and stops, faults, refused scripts).
+    pub fn log(&self) -> Vec<String> {
+        self.shared
+            .log
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .cloned()
+            .collect()
     }
 
     /// Runs `f` on the state under the lock (keep it short): set inputs, move the arm by hand.
@@ -546,10 +561,19 @@ async fn tick_loop(shared: Arc<Shared>) {
             let mut state = shared.state();
             state.tick();
             let now = state.time_s;
+            // Keep the log out of the per-tick snapshot.
+            let messages = std::mem::take(&mut state.messages);
             faults.append(&mut state.scheduled);
             let (due, later): (Vec<_>, Vec<_>) = faults.drain(..).partition(|f| f.at_s <= now);
             faults = later;
             drop(state);
+            if !messages.is_empty() {
+                let mut log = shared.log.lock().unwrap_or_else(|p| p.into_inner());
+                log.extend(messages);
+                while log.len() > 256 {
+                    log.pop_front();
+                }
+            }
             for f in &due {
                 shared.apply(&f.fault);
             }

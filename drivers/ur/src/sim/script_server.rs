@@ -117,7 +117,7 @@ fn complete_unit(text: &str) -> Option<usize> {
 fn run_text(shared: &Shared, unit: &str) {
     let mut state = shared.state();
     if !state.remote_control {
-        tracing::warn!("script refused: the robot is in Local control (C210)");
+        state.log("C210: script refused, the robot is in Local control".into());
         return;
     }
     let trimmed = unit.trim();

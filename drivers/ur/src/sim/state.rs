@@ -173,7 +173,7 @@ pub struct SimState {
     pub max_tcp_speed: f64,
     /// Max TCP acceleration, m/s².
     pub max_tcp_accel: f64,
-    /// Text messages for RTDE clients (level, text), drained by the servers.
+    /// Log lines of this tick, moved to the controller's log by the tick loop.
     pub messages: Vec<String>,
     /// Controller time when the last motion started (for latency measurement).
     pub motion_started_at_s: Option<f64>,
@@ -277,7 +277,7 @@ impl SimState {
             && matches!(self.safety_mode, SafetyMode::Normal | SafetyMode::Reduced)
     }
 
-    fn log(&mut self, text: String) {
+    pub(crate) fn log(&mut self, text: String) {
         tracing::info!(sim_time_s = self.time_s, "{text}");
         if self.messages.len() < 256 {
             self.messages.push(text);
