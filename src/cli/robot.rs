@@ -6,14 +6,17 @@
 //! pickcell robot --host 127.0.0.1 status
 //! pickcell robot --host 127.0.0.1 power-on
 //! pickcell robot --host 127.0.0.1 move-j 0 -1.57 1.57 -1.57 -1.57 0 --speed 0.5
-//! pickcell robot --host 127.0.0.1 move-l -- -0.49 -0.13 0.49 0 3.14 0 --speed 0.1
+//! pickcell robot --host 127.0.0.1 move-l -0.49 -0.13 0.49 0 3.14 0 --speed 0.1
 //! pickcell robot --host 127.0.0.1 stop
+//! pickcell robot --host 127.0.0.1 gripper close --width-m 0.02
 //! ```
 
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
+use pickcell_gripper::robotiq::{RobotiqConfig, RobotiqGripper};
+use pickcell_gripper::{CloseRequest, Gripper};
 use pickcell_ur::arm::{Arm, MotionParams, RobotMode};
 use pickcell_ur::config::RobotConfig;
 use pickcell_ur::control::RtdeArm;
@@ -91,6 +94,31 @@ pub enum RobotCommand {
     Stop,
     /// Unlock a protective stop (refused within 5 s of it) and close the safety popup.
     UnlockProtectiveStop,
+    /// The Robotiq 2F gripper on the robot's URCap socket.
+    Gripper {
+        /// URCap socket port.
+        #[arg(long, default_value_t = 63352)]
+        robotiq_port: u16,
+        /// Open or close.
+        #[command(subcommand)]
+        action: GripperAction,
+    },
+}
+
+/// `pickcell robot gripper` actions.
+#[derive(Debug, Subcommand)]
+pub enum GripperAction {
+    /// Open fully.
+    Open,
+    /// Close fully, or to a width, with the default or a given force.
+    Close {
+        /// Target opening, metres.
+        #[arg(long)]
+        width_m: Option<f64>,
+        /// Grip force, newtons.
+        #[arg(long)]
+        force_n: Option<f64>,
+    },
 }
 
 impl RobotArgs {
@@ -217,6 +245,19 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
             d.unlock_protective_stop().await?;
             d.close_safety_popup().await?;
             println!("protective stop released");
+            Ok(())
+        }
+        RobotCommand::Gripper { robotiq_port, action } => {
+            let gripper = RobotiqGripper::connect(RobotiqConfig::new(format!("{}:{robotiq_port}", c.host)))
+                .await
+                .context("Robotiq gripper")?;
+            let handle = match action {
+                GripperAction::Open => gripper.open()?,
+                GripperAction::Close { width_m, force_n } => gripper.close(CloseRequest { width_m, force_n })?,
+            };
+            let done = handle.wait().await?;
+            println!("{done:?}");
+            println!("{:?}", gripper.status()?);
             Ok(())
         }
     }
