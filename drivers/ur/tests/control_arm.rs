@@ -468,7 +468,7 @@ async fn bad_motion_arguments_are_refused_without_motion() {
     // the program, nothing moves.
     let handle = arm
         .move_l(
-            [3.0, 0.0, 0.0, 0.0, 3.14, 0.0],
+            [3.0, 0.0, 0.0, 0.0, std::f64::consts::PI, 0.0],
             MotionParams {
                 speed: 0.2,
                 acceleration: 1.0,

@@ -589,7 +589,7 @@ impl Commander {
     }
 
     fn try_dispatch(&mut self) {
-        if self.queue.is_empty() || !self.acked().is_some_and(|a| a as i32 == self.regs.seq) {
+        if self.queue.is_empty() || self.acked().is_none_or(|a| a as i32 != self.regs.seq) {
             return;
         }
         if let Some(Request::Command {

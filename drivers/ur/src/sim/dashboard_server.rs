@@ -177,7 +177,7 @@ fn answer(shared: &Shared, command: &str, remote_at_connect: bool) -> (String, b
             } else {
                 format!("/programs/{arg}")
             };
-            if cfg.programs.iter().any(|p| *p == wanted) {
+            if cfg.programs.contains(&wanted) {
                 s.stop_program("load");
                 s.program = Program::Urp(wanted.clone());
                 s.loaded_urp = Some(wanted.clone());

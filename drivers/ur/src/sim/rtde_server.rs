@@ -128,7 +128,7 @@ impl Session {
         let Some(out) = self.output.as_ref().filter(|_| self.started) else {
             return Ok(());
         };
-        if state.tick % out.every_ticks != 0 {
+        if !state.tick.is_multiple_of(out.every_ticks) {
             return Ok(());
         }
         if self

@@ -155,11 +155,11 @@ fn run_statement(state: &mut super::SimState, line: &str) {
             };
             return;
         }
-    } else if let Some(args) = call_args(line, "stopj").or_else(|| call_args(line, "stopl")) {
-        if let Some(a) = args.first().and_then(|a| a.parse::<f64>().ok()) {
-            state.stop_motion(a);
-            return;
-        }
+    } else if let Some(args) = call_args(line, "stopj").or_else(|| call_args(line, "stopl"))
+        && let Some(a) = args.first().and_then(|a| a.parse::<f64>().ok())
+    {
+        state.stop_motion(a);
+        return;
     }
     tracing::warn!(
         statement = line,

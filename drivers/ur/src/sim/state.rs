@@ -220,7 +220,7 @@ impl SimState {
             out_bits: [0; 2],
             external_wrench: [0.0; 6],
             stop_region: None,
-            max_joint_speed: 3.14,
+            max_joint_speed: std::f64::consts::PI,
             max_joint_accel: 40.0,
             max_tcp_speed: 3.0,
             max_tcp_accel: 15.0,
@@ -746,9 +746,9 @@ impl SimState {
                 } else if let Some(i) = reg_index("input_double_register_") {
                     Value::Double(self.in_double.get(i).copied().unwrap_or_default())
                 } else if let Some(i) = reg_index("output_bit_register_") {
-                    Value::Bool(i >= 64 && i < 128 && (self.out_bits[1] >> (i - 64)) & 1 == 1)
+                    Value::Bool((64..128).contains(&i) && (self.out_bits[1] >> (i - 64)) & 1 == 1)
                 } else if let Some(i) = reg_index("input_bit_register_") {
-                    Value::Bool(i >= 64 && i < 128 && (self.in_bits[1] >> (i - 64)) & 1 == 1)
+                    Value::Bool((64..128).contains(&i) && (self.in_bits[1] >> (i - 64)) & 1 == 1)
                 } else {
                     t.zero()
                 }
