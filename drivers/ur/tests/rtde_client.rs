@@ -327,3 +327,66 @@ async fn a_silent_server_times_out_naming_the_request() {
         "{e}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn text_messages_reach_subscribers_and_do_not_break_the_stream() {
+    // A server that streams `timestamp` and, a little after the start, sends a text message.
+    let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let addr = listener.local_addr().expect("addr");
+    tokio::spawn(async move {
+        let Ok((mut s, _)) = listener.accept().await else {
+            return;
+        };
+        let mut buf = [0u8; 4096];
+        let _ = s.read(&mut buf).await;
+        let _ = s.write_all(&[0, 4, b'V', 1]).await;
+        let _ = s.read(&mut buf).await;
+        let mut v = vec![0, 19, b'v'];
+        for x in [5u32, 11, 1, 1] {
+            v.extend_from_slice(&x.to_be_bytes());
+        }
+        let _ = s.write_all(&v).await;
+        let _ = s.read(&mut buf).await;
+        let _ = s
+            .write_all(&frame(PackageType::SetupOutputs, b"\x01DOUBLE").expect("frame"))
+            .await;
+        let _ = s.read(&mut buf).await;
+        let _ = s.write_all(&[0, 4, b'S', 1]).await;
+        for i in 0..100u32 {
+            let mut payload = vec![1u8];
+            payload.extend_from_slice(&(f64::from(i) * 0.002).to_be_bytes());
+            if s.write_all(&frame(PackageType::DataPackage, &payload).expect("f"))
+                .await
+                .is_err()
+            {
+                return;
+            }
+            if i == 30 {
+                let text = pickcell_ur::rtde::codec::Package::TextMessage {
+                    message: "SafetySetup has not been confirmed yet".into(),
+                    source: "Controller".into(),
+                    level: pickcell_ur::rtde::codec::MessageLevel::Warning,
+                };
+                let _ = s.write_all(&text.encode().expect("encode")).await;
+            }
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    });
+    let mut cfg = RtdeClientConfig::new(addr.to_string(), names(&["timestamp"]), vec![]);
+    cfg.stale_periods = 500; // this fake serves one connection: do not let jitter make it reconnect
+    let client = RtdeClient::connect(cfg).await.expect("connects");
+    let mut texts = client.texts();
+    let t = tokio::time::timeout(Duration::from_secs(2), texts.recv())
+        .await
+        .expect("a text")
+        .expect("open");
+    assert_eq!(t.message, "SafetySetup has not been confirmed yet");
+    assert_eq!(t.source, "Controller");
+    assert!(eventually(Duration::from_secs(1), || client.stats().received > 40).await);
+    assert_eq!(client.stats().text_messages, 1);
+    assert_eq!(
+        client.stats().reconnects,
+        0,
+        "the message did not break the stream"
+    );
+}
