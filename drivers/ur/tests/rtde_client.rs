@@ -222,9 +222,14 @@ async fn reconnects_after_the_controller_drops_the_connection() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stalled_stream_is_detected_and_recovered() {
+async fn a_stalled_stream_recovers_and_the_old_connection_releases_its_inputs_first() {
     let sim = running_sim().await;
-    let mut cfg = RtdeClientConfig::new(sim.addresses().rtde.to_string(), names(&["timestamp"]), vec![]);
+    // With an input recipe: the reconnect must release its fields before claiming them again.
+    let mut cfg = RtdeClientConfig::new(
+        sim.addresses().rtde.to_string(),
+        names(&["timestamp"]),
+        vec![names(&["input_int_register_44"])],
+    );
     cfg.stale_periods = 25; // 50 ms at 500 Hz
     cfg.backoff_initial = Duration::from_millis(10);
     let client = RtdeClient::connect(cfg).await.expect("connects");

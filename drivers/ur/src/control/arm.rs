@@ -255,7 +255,13 @@ impl RtdeArm {
             }
         };
         let loops_name = self.cfg.registers.output_int(reg::OUT_LOOPS);
-        let loops_before = self.client.latest().and_then(|d| d.i64(&loops_name));
+        // A program already running (an earlier session's) keeps counting until ours replaces
+        // it; ours counts from 1, so a running one must be seen to restart.
+        let before = self.client.latest();
+        let loops_before = before
+            .as_ref()
+            .filter(|d| d.i64("runtime_state") == Some(RUNTIME_PLAYING))
+            .and_then(|d| d.i64(&loops_name));
         stream
             .write_all(text.as_bytes())
             .await
@@ -265,18 +271,18 @@ impl RtdeArm {
             })?;
         *slot = Some(stream);
         drop(slot);
-        // Running means PLAYING and the loop counter moving (a fresh program restarts it).
+        // Running means PLAYING and the loop counter moving.
         let deadline = Instant::now() + self.cfg.program_start_timeout;
         let mut watch = self.client.subscribe();
         let mut first_loops: Option<i64> = None;
         loop {
             if let Some(d) = watch.borrow_and_update().clone() {
                 let playing = d.i64("runtime_state") == Some(RUNTIME_PLAYING);
-                let loops = d.i64(&loops_name);
-                if playing && loops.is_some() {
+                if let Some(loops) = d.i64(&loops_name).filter(|_| playing) {
+                    let fresh = loops_before.is_none_or(|b| loops < b);
                     match first_loops {
-                        None if loops != loops_before || loops_before.is_none() => first_loops = loops,
-                        Some(f) if loops != Some(f) => return Ok(()),
+                        None if fresh => first_loops = Some(loops),
+                        Some(f) if loops != f => return Ok(()),
                         _ => {}
                     }
                 }

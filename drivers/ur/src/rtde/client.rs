@@ -330,6 +330,9 @@ impl Worker {
                 return;
             };
             tracing::warn!(peer = %self.cfg.addr, error = %reason, "RTDE link lost, reconnecting");
+            // Close the old connection first: the controller releases its input fields only
+            // then, and would answer IN_USE to the new one.
+            drop(link);
             match self.reconnect(reason, &last_inputs).await {
                 Some(l) => link = l,
                 None => {
