@@ -480,3 +480,40 @@ async fn bad_motion_arguments_are_refused_without_motion() {
     assert!(matches!(outcome, Err(ArmError::ProgramStopped)), "{outcome:?}");
     assert_eq!(sim.state().q, q, "nothing moved");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stop_after_a_linear_move_is_a_stopl() {
+    let sim = running_sim().await;
+    let arm = arm(&sim).await;
+    let start = arm.state().expect("state").actual_tcp_pose;
+    let mut target = start;
+    target[2] -= 0.3;
+    let handle = arm
+        .move_l(
+            target,
+            MotionParams {
+                speed: 0.1,
+                acceleration: 1.0,
+                blend_m: 0.0,
+            },
+        )
+        .expect("accepted");
+    assert!(
+        eventually(Duration::from_secs(2), || sim.state().tcp_pose()[2]
+            < start[2] - 0.02)
+        .await,
+        "moving down"
+    );
+    arm.stop(1.0).expect("stop");
+    assert!(matches!(
+        handle.wait_timeout(Duration::from_secs(2)).await,
+        Err(ArmError::Stopped)
+    ));
+    assert!(
+        eventually(Duration::from_secs(1), || sim.state().motion.is_none()).await,
+        "at rest"
+    );
+    let z = sim.state().tcp_pose()[2];
+    // 0.1 m/s braked at 1 m/s² travels 5 mm more: well short of the 0.3 m target.
+    assert!(z > target[2] + 0.1, "stopped at z {z}, target {}", target[2]);
+}
