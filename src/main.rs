@@ -14,6 +14,8 @@ struct Cli {
 enum Command {
     /// Detect and localize objects in frames, print them (table or JSON), draw an overlay.
     Locate(pickcell::cli::locate::LocateArgs),
+    /// Talk to a UR controller (or `pickcell-ursim`): status, power, moves, stop, gripper.
+    Robot(pickcell::cli::robot::RobotArgs),
     /// Check a config file: every problem is reported with its file and key.
     CheckConfig {
         /// The config file.
@@ -32,6 +34,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Locate(args) => pickcell::cli::locate::run(&args),
+        Command::Robot(args) => pickcell::cli::robot::run_blocking(args),
         Command::CheckConfig { file } => pickcell::config::Config::load(&file)
             .map(|_| println!("{}: ok", file.display()))
             .map_err(Into::into),

@@ -136,7 +136,9 @@ impl RobotArgs {
 const T: Duration = Duration::from_secs(3);
 
 async fn dashboard(c: &RobotConfig) -> anyhow::Result<DashboardClient> {
-    DashboardClient::connect(&c.dashboard_addr(), T).await.with_context(|| format!("dashboard {}", c.dashboard_addr()))
+    DashboardClient::connect(&c.dashboard_addr(), T)
+        .await
+        .with_context(|| format!("dashboard {}", c.dashboard_addr()))
 }
 
 async fn wait_mode(d: &mut DashboardClient, want: RobotMode, limit: Duration) -> anyhow::Result<()> {
@@ -146,7 +148,10 @@ async fn wait_mode(d: &mut DashboardClient, want: RobotMode, limit: Duration) ->
         if mode == want {
             return Ok(());
         }
-        anyhow::ensure!(start.elapsed() < limit, "robot mode is {mode:?}, not {want:?}, after {limit:?}");
+        anyhow::ensure!(
+            start.elapsed() < limit,
+            "robot mode is {mode:?}, not {want:?}, after {limit:?}"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
@@ -157,14 +162,24 @@ async fn status(c: &RobotConfig, json: bool) -> anyhow::Result<()> {
     let safety_mode = d.safety_mode().await?;
     let program = d.program_state().await?;
     let remote = d.is_in_remote_control().await.ok();
-    let names: Vec<String> =
-        ["timestamp", "actual_q", "actual_TCP_pose", "safety_status_bits", "runtime_state", "actual_digital_output_bits"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-    let rtde = RtdeClient::connect(RtdeClientConfig::new(format!("{}:{}", c.host, c.rtde_port), names, vec![]))
-        .await
-        .context("RTDE")?;
+    let names: Vec<String> = [
+        "timestamp",
+        "actual_q",
+        "actual_TCP_pose",
+        "safety_status_bits",
+        "runtime_state",
+        "actual_digital_output_bits",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let rtde = RtdeClient::connect(RtdeClientConfig::new(
+        format!("{}:{}", c.host, c.rtde_port),
+        names,
+        vec![],
+    ))
+    .await
+    .context("RTDE")?;
     let data = rtde.latest().context("no RTDE data")?;
     let q = data.vector6d("actual_q").unwrap_or_default();
     let pose = data.vector6d("actual_TCP_pose").unwrap_or_default();
@@ -185,12 +200,21 @@ async fn status(c: &RobotConfig, json: bool) -> anyhow::Result<()> {
     } else {
         println!("controller  {} (URControl {})", c.host, rtde.controller_version());
         println!("robot mode  {robot_mode:?}");
-        println!("safety      {safety_mode:?} (bits {:#x})", data.i64("safety_status_bits").unwrap_or_default());
+        println!(
+            "safety      {safety_mode:?} (bits {:#x})",
+            data.i64("safety_status_bits").unwrap_or_default()
+        );
         println!("program     {:?} {}", program.run, program.name);
-        println!("remote      {}", remote.map_or("unknown".into(), |r| r.to_string()));
+        println!(
+            "remote      {}",
+            remote.map_or("unknown".into(), |r| r.to_string())
+        );
         println!("joints rad  {}", q.map(|v| format!("{v:+.4}")).join(" "));
         println!("TCP pose    {}", pose.map(|v| format!("{v:+.4}")).join(" "));
-        println!("digital out {:#x}", data.i64("actual_digital_output_bits").unwrap_or_default());
+        println!(
+            "digital out {:#x}",
+            data.i64("actual_digital_output_bits").unwrap_or_default()
+        );
     }
     rtde.shutdown().await;
     Ok(())
@@ -198,11 +222,23 @@ async fn status(c: &RobotConfig, json: bool) -> anyhow::Result<()> {
 
 async fn motion(c: &RobotConfig, linear: bool, target: &[f64], params: MotionParams) -> anyhow::Result<()> {
     let target: [f64; 6] = target.try_into().context("six values expected")?;
-    let arm = RtdeArm::connect(c.arm_config()).await.context("starting the control program")?;
-    let handle = if linear { arm.move_l(target, params)? } else { arm.move_j(target, params)? };
+    let arm = RtdeArm::connect(c.arm_config())
+        .await
+        .context("starting the control program")?;
+    let handle = if linear {
+        arm.move_l(target, params)?
+    } else {
+        arm.move_j(target, params)?
+    };
     let done = handle.wait().await?;
-    println!("done: joints {}", done.final_q.map(|v| format!("{v:+.4}")).join(" "));
-    println!("      TCP    {}", done.final_tcp_pose.map(|v| format!("{v:+.4}")).join(" "));
+    println!(
+        "done: joints {}",
+        done.final_q.map(|v| format!("{v:+.4}")).join(" ")
+    );
+    println!(
+        "      TCP    {}",
+        done.final_tcp_pose.map(|v| format!("{v:+.4}")).join(" ")
+    );
     Ok(())
 }
 
@@ -211,8 +247,14 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
     let c = args.config()?;
     match args.command {
         RobotCommand::Status { json } => status(&c, json).await,
-        RobotCommand::PowerOn { keep_brakes, timeout_s } => {
-            anyhow::ensure!(timeout_s.is_finite() && timeout_s > 0.0, "--timeout-s must be positive");
+        RobotCommand::PowerOn {
+            keep_brakes,
+            timeout_s,
+        } => {
+            anyhow::ensure!(
+                timeout_s.is_finite() && timeout_s > 0.0,
+                "--timeout-s must be positive"
+            );
             let limit = Duration::from_secs_f64(timeout_s);
             let mut d = dashboard(&c).await?;
             d.power_on().await?;
@@ -230,10 +272,30 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
             Ok(())
         }
         RobotCommand::MoveJ { q, speed, accel } => {
-            motion(&c, false, &q, MotionParams { speed, acceleration: accel, blend_m: 0.0 }).await
+            motion(
+                &c,
+                false,
+                &q,
+                MotionParams {
+                    speed,
+                    acceleration: accel,
+                    blend_m: 0.0,
+                },
+            )
+            .await
         }
         RobotCommand::MoveL { pose, speed, accel } => {
-            motion(&c, true, &pose, MotionParams { speed, acceleration: accel, blend_m: 0.0 }).await
+            motion(
+                &c,
+                true,
+                &pose,
+                MotionParams {
+                    speed,
+                    acceleration: accel,
+                    blend_m: 0.0,
+                },
+            )
+            .await
         }
         RobotCommand::Stop => {
             dashboard(&c).await?.stop().await?;
@@ -253,7 +315,9 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
                 .context("Robotiq gripper")?;
             let handle = match action {
                 GripperAction::Open => gripper.open()?,
-                GripperAction::Close { width_m, force_n } => gripper.close(CloseRequest { width_m, force_n })?,
+                GripperAction::Close { width_m, force_n } => {
+                    gripper.close(CloseRequest { width_m, force_n })?
+                }
             };
             let done = handle.wait().await?;
             println!("{done:?}");
@@ -265,5 +329,9 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
 
 /// [`run`] on a fresh tokio runtime, for a synchronous `main`.
 pub fn run_blocking(args: RobotArgs) -> anyhow::Result<()> {
-    tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?.block_on(run(args))
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?
+        .block_on(run(args))
 }
