@@ -39,8 +39,7 @@ pub struct LocateArgs {
     /// Print one JSON object per frame (one line each) instead of a table.
     #[arg(long)]
     pub json: bool,
-    /// Write the overlay picture (masks, boxes, grasp axes, labels) of the last frame here; with
-    /// several frames, each goes to `OUT-<seq>.png`.
+    /// Write the overlay picture (masks, boxes, grasp axes, labels) of the last frame here.
     #[arg(long)]
     pub overlay: Option<PathBuf>,
 }
@@ -155,20 +154,7 @@ pub fn run(args: &LocateArgs) -> anyhow::Result<()> {
             .context("writing to stdout")?;
         }
         if args.overlay.is_some() {
-            let several = limit != Some(1);
-            if several {
-                if let Some(path) = &args.overlay {
-                    write_overlay(
-                        &overlay_path(path, Some(frame.seq)),
-                        &base_from_camera,
-                        &frame,
-                        &report,
-                        &detections,
-                    )?;
-                }
-            } else {
-                last_overlay = Some((frame, report, detections));
-            }
+            last_overlay = Some((frame, report, detections));
         }
     }
     if let (Some(path), Some((frame, report, detections))) = (&args.overlay, &last_overlay) {
@@ -183,23 +169,6 @@ pub fn run(args: &LocateArgs) -> anyhow::Result<()> {
         anyhow::bail!("no frame could be processed ({skipped} skipped)");
     }
     Ok(())
-}
-
-fn overlay_path(path: &Path, seq: Option<u64>) -> PathBuf {
-    match seq {
-        None => path.to_path_buf(),
-        Some(seq) => {
-            let stem = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "overlay".into());
-            let ext = path
-                .extension()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "png".into());
-            path.with_file_name(format!("{stem}-{seq:04}.{ext}"))
-        }
-    }
 }
 
 /// Overlay items for a frame's report: mask, box, grasp and rejection of every instance.
