@@ -767,3 +767,28 @@ fn masks_select_object_sized_point_sets_in_depth() {
         );
     }
 }
+
+/// The default label set: TACO-28 from the shared `categories.tsv` (60 categories).
+#[test]
+fn the_shared_taco_list_gives_28_supercategories_and_60_categories() {
+    let Some(path) = pickcell_camera::shared_data::shared_path("data/taco/categories.tsv") else {
+        return;
+    };
+    let load = |level| {
+        pickcell::perception::onnx::labels::load_labels(&LabelsConfig::TacoTsv {
+            path: path.clone(),
+            level,
+        })
+        .expect("the shared TSV parses")
+    };
+    let sup = load(pickcell::perception::onnx::TacoLevel::Supercategory);
+    assert_eq!(sup.len(), 28);
+    assert_eq!(
+        (sup[0].as_str(), sup[27].as_str()),
+        ("Aluminium foil", "Cigarette")
+    );
+    assert!(sup.iter().any(|s| s == "Bottle") && sup.iter().any(|s| s == "Can"));
+    let cat = load(pickcell::perception::onnx::TacoLevel::Category);
+    assert_eq!(cat.len(), 60);
+    assert_eq!(cat[12], "Drink can");
+}

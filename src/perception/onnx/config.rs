@@ -392,6 +392,29 @@ pub enum LabelsConfig {
     },
 }
 
+impl LabelsConfig {
+    /// Reads a command-line label choice: `coco80`; `taco28` (or `taco`) and `taco60` for the
+    /// shared TACO list at `../shared/data/taco/categories.tsv`; a path ending in `.tsv` is a
+    /// TACO-format file (supercategories); any other text is a file of one name per line.
+    pub fn from_cli(text: &str) -> Self {
+        match text {
+            "coco80" | "coco" => Self::Coco80,
+            "taco28" | "taco" => default_labels(),
+            "taco60" => Self::TacoTsv {
+                path: PathBuf::from("../shared/data/taco/categories.tsv"),
+                level: TacoLevel::Category,
+            },
+            path if path.ends_with(".tsv") => Self::TacoTsv {
+                path: PathBuf::from(path),
+                level: TacoLevel::Supercategory,
+            },
+            path => Self::File {
+                path: PathBuf::from(path),
+            },
+        }
+    }
+}
+
 /// Which column of TACO's `categories.tsv` names the classes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -440,6 +463,32 @@ mod tests {
         let bad = "model = \"m.onnx\"\nconfidence_treshold = 0.3\n";
         let err = toml::from_str::<OnnxConfig>(bad).expect_err("typo must be refused");
         assert!(err.to_string().contains("confidence_treshold"), "{err}");
+    }
+
+    #[test]
+    fn cli_label_choices() {
+        assert_eq!(LabelsConfig::from_cli("coco80"), LabelsConfig::Coco80);
+        assert_eq!(LabelsConfig::from_cli("taco28"), default_labels());
+        assert!(matches!(
+            LabelsConfig::from_cli("taco60"),
+            LabelsConfig::TacoTsv {
+                level: TacoLevel::Category,
+                ..
+            }
+        ));
+        assert_eq!(
+            LabelsConfig::from_cli("my.tsv"),
+            LabelsConfig::TacoTsv {
+                path: "my.tsv".into(),
+                level: TacoLevel::Supercategory
+            }
+        );
+        assert_eq!(
+            LabelsConfig::from_cli("names.txt"),
+            LabelsConfig::File {
+                path: "names.txt".into()
+            }
+        );
     }
 
     #[test]
