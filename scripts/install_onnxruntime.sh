@@ -4,8 +4,11 @@
 #
 # The library comes from the PyPI wheel `onnxruntime==1.31.1` (CPU build, manylinux x86_64 or
 # aarch64), fetched with pip from the package registry; only
-# `onnxruntime/capi/libonnxruntime.so.1.31.1` is unpacked. Idempotent: when the library is
-# already there (an ELF file), nothing is fetched.
+# `onnxruntime/capi/libonnxruntime.so.1.31.1` is unpacked (with the
+# `libonnxruntime_providers_*.so` beside it, which the GPU wheel's CUDA and TensorRT
+# providers are). Idempotent: when the library is
+# already there (an ELF file) from the same wheel, nothing is fetched; asking for another
+# wheel (ORT_WHEEL) replaces it.
 #
 # Usage: scripts/install_onnxruntime.sh [DEST_DIR]    (default: <repo>/.ort)
 # Afterwards pickcell finds it on its own (it looks in `.ort/`), or set
@@ -19,8 +22,10 @@ LIB="libonnxruntime.so.${VERSION}"
 REPO_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DEST="${1:-${REPO_ROOT}/.ort}"
 
-if [[ -f "${DEST}/${LIB}" ]] && head -c 4 "${DEST}/${LIB}" | grep -q "ELF"; then
-    echo "onnxruntime ${VERSION} already installed: ${DEST}/${LIB}"
+MARKER="${DEST}/INSTALLED_FROM"
+if [[ -f "${DEST}/${LIB}" ]] && head -c 4 "${DEST}/${LIB}" | grep -q "ELF" \
+    && [[ "$(cat "${MARKER}" 2>/dev/null)" == "${WHEEL}==${VERSION}" ]]; then
+    echo "onnxruntime ${VERSION} (${WHEEL}) already installed: ${DEST}/${LIB}"
     exit 0
 fi
 
@@ -60,4 +65,5 @@ with zipfile.ZipFile(whl) as z:
         print("installed", target)
 PY
 ln -sf "${LIB}" "${DEST}/libonnxruntime.so"
+echo "${WHEEL}==${VERSION}" > "${MARKER}"
 echo "done: ${DEST}/${LIB}"
