@@ -7,7 +7,7 @@ use std::path::Path;
 
 use perception_support::{load_scene, synthetic_frame, temp_dir, write_gray_png};
 use pickcell::perception::mask_file::{
-    MaskFileDetector, masks_from_labels, read_instance_classes, read_label_image,
+    MaskFileConfig, MaskFileDetector, MaskSource, masks_from_labels, read_instance_classes, read_label_image,
 };
 use pickcell::perception::{Detector, PerceptionError};
 use pickcell_camera::Intrinsics;
@@ -281,4 +281,23 @@ fn frame_without_a_source_is_a_bad_frame_for_beside_frame() {
 fn label_path_beside_a_bag_message_is_in_the_bag_folder() {
     let p = MaskFileDetector::label_path_beside(Path::new("/data/run1/scene.bag#42"));
     assert_eq!(p, Path::new("/data/run1/instance_label.png"));
+}
+
+#[test]
+fn config_chooses_the_source_and_refuses_unknown_keys() {
+    let beside: MaskFileConfig = toml::from_str("").expect("empty table");
+    let detector = MaskFileDetector::from_config(&beside).expect("beside");
+    assert_eq!(detector.source(), &MaskSource::BesideFrame);
+    let dir = temp_dir("maskconfig");
+    let path = dir.join("instance_label.png");
+    write_gray_png(&path, 2, 2, &[0, 1, 0, 0], false);
+    let fixed: MaskFileConfig =
+        toml::from_str(&format!("label_path = {:?}", path.to_string_lossy())).expect("path");
+    let detector = MaskFileDetector::from_config(&fixed).expect("fixed");
+    assert_eq!(detector.source(), &MaskSource::Fixed(path));
+    assert!(toml::from_str::<MaskFileConfig>("path = \"x.png\"").is_err());
+    let missing = MaskFileConfig {
+        label_path: Some(dir.join("missing.png")),
+    };
+    assert!(MaskFileDetector::from_config(&missing).is_err());
 }

@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use pickcell_camera::Frame;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use super::{Detection, Detector, Mask, PerceptionError, PixelRect};
 
@@ -262,6 +262,15 @@ impl Annotation {
     }
 }
 
+/// Configuration of a [`MaskFileDetector`] (a `[detector]` table with `kind = "mask_file"`
+/// in the daemon's config, for example).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaskFileConfig {
+    /// The label image used for every frame; absent: `instance_label.png` beside each frame.
+    pub label_path: Option<PathBuf>,
+}
+
 /// Where a [`MaskFileDetector`] finds its label image.
 #[derive(Debug, Clone, PartialEq, Eq)]
 #[non_exhaustive]
@@ -309,6 +318,18 @@ impl MaskFileDetector {
         Self {
             source: MaskSource::BesideFrame,
             cached: None,
+        }
+    }
+
+    /// The detector `config` describes: [`Self::fixed`] with its `label_path`, else
+    /// [`Self::beside_frame`].
+    ///
+    /// # Errors
+    /// As [`Self::fixed`].
+    pub fn from_config(config: &MaskFileConfig) -> Result<Self, PerceptionError> {
+        match &config.label_path {
+            Some(path) => Self::fixed(path.clone()),
+            None => Ok(Self::beside_frame()),
         }
     }
 

@@ -5,7 +5,7 @@
 //! 1. Deproject the depth image into an organized cloud ([`OrganizedCloud`]) and keep the points
 //!    whose range lies in `min_depth_m..=max_depth_m`.
 //! 2. Find the support plane: seeded RANSAC ([`segment_plane`]) on a voxel-down-sampled copy of
-//!    the cloud (`voxel_m`), inlier band `plane_distance_m`. The plane must hold at least
+//!    every second pixel of every second row (`voxel_m`), inlier band `plane_distance_m`. The plane must hold at least
 //!    `min_plane_fraction` of the voxels, else the frame has no support plane and is refused.
 //!    With `support_normal_in_camera` set (the table's normal seen from the camera, known in a
 //!    calibrated cell), only a plane facing that way within `support_normal_tol_rad` is taken:
@@ -24,8 +24,14 @@
 //! 5. Connected components of that graph; components under `min_points` pixels are fragments,
 //!    which are given to the large component they touch without a depth jump (breadth first)
 //!    and otherwise dropped. Two components are merged when they are the outside and the
-//!    inside of one vessel seen over its rim ([`ModelFreeConfig::rim_merge_fraction`]). Components over `max_points` pixels, or whose axis-aligned 3D extent
-//!    (diagonal, m) is outside `min_extent_m..=max_extent_m`, are dropped.
+//!    inside of one vessel seen over its rim ([`ModelFreeConfig::rim_merge_fraction`]).
+//!    Components over `max_points` pixels, or whose axis-aligned 3D extent (diagonal, m) is
+//!    outside `min_extent_m..=max_extent_m`, are dropped.
+//!
+//! Known limits: two boxes side by side with flush front faces show no break between those
+//! faces and stay one object; a bowl whose inner floor lies within `min_height_m` of the table
+//! can come out as two objects (its outer wall and its inner wall); flat objects lying on each
+//! other (a tote) split only where their heights differ by more than the depth-jump threshold.
 //!
 //! Every object is class 0, `"object"`. Its score is the share of its outline (pixel edges to
 //! pixels outside it, image border not counted) that is a clean separation: a depth jump,
