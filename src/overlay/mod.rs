@@ -556,13 +556,10 @@ impl Canvas {
     /// An arrow from `from` along `direction` (camera frame) of `length_m`, head drawn in the
     /// image; when the arrow points (almost) along the line of sight, a circle with a cross
     /// (away from the camera) or a centre dot (towards it).
-    #[allow(clippy::too_many_arguments)]
     fn arrow_3d(
         &mut self,
         intrinsics: &Intrinsics,
-        from: &Point3<f64>,
-        direction: &Vector3<f64>,
-        length_m: f64,
+        (from, direction, length_m): (&Point3<f64>, &Vector3<f64>, f64),
         color: [u8; 3],
         width: u32,
         dashed: bool,
@@ -631,24 +628,10 @@ impl Canvas {
             (false, false) => (APPROACH_BLUE, CLOSING_GREEN),
         };
         let o = grasp.origin_in_camera;
-        self.arrow_3d(
-            intrinsics,
-            &o,
-            &grasp.closing_in_camera,
-            grasp.length_m,
-            closing,
-            width,
-            rejected,
-        );
-        self.arrow_3d(
-            intrinsics,
-            &o,
-            &grasp.approach_in_camera,
-            grasp.length_m,
-            approach,
-            width,
-            rejected,
-        );
+        let closing_arrow = (&o, &grasp.closing_in_camera, grasp.length_m);
+        self.arrow_3d(intrinsics, closing_arrow, closing, width, rejected);
+        let approach_arrow = (&o, &grasp.approach_in_camera, grasp.length_m);
+        self.arrow_3d(intrinsics, approach_arrow, approach, width, rejected);
         if let Some((u, v)) = project_to_pixel(intrinsics, &o) {
             let (size, color) = if halo {
                 (width + 3, HALO)
