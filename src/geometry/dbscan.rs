@@ -35,9 +35,17 @@
 //! below `1e-6` relative) so that the real-number argument above holds for the f32 test.
 //!
 //! Memory is bounded by the selection's bounding rectangle (a few arrays of it) and the
-//! selection itself: no neighbour lists are stored. Core flags are computed in parallel
-//! (rayon); the cluster pass is a sequential union-find that scans only the forward half of each
-//! window (each neighbour pair is met once, from its lower index).
+//! selection itself: no neighbour lists are stored. Both passes run in parallel (rayon):
+//! 1. core flags: each point counts its neighbours, centre row first, and stops at μ;
+//! 2. clusters: each core point unites with the core neighbours in the forward half of its window
+//!    (each core pair is met once, from its lower index) in a lock-free union-find whose roots
+//!    are always the lowest index of their set; each non-core point looks for its nearest core
+//!    neighbour over its whole window.
+//!
+//! The result depends neither on the thread count nor on the order of work.
+//! Rows are read in fixed-width runs over a NaN-padded copy of the selection, so the loops
+//! vectorise; pixels of a run beyond the window are tested too, which the bound above makes
+//! harmless (none of them can pass).
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
@@ -516,30 +524,80 @@ const RUN: usize = 16;
 /// A shorter run for narrow windows (most windows at seed 1's ε are 7 pixels wide).
 const SHORT_RUN: usize = 8;
 
-fn core_flags<E: PairEps>(patch: &Patch, windows: &[[u32; 4]], eps: E, mu: usize) -> Vec<bool> {
+/// Whether the window `[c0, c1, r0, r1]` is small enough for a [`NeighbourBits`] mask.
+#[inline(always)]
+fn fits_mask(w: &[usize; 4]) -> bool {
+    let (cols, rows) = (w[1] - w[0] + 1, w[3] - w[2] + 1);
+    cols <= SHORT_RUN.max(RUN) && cols * rows <= 128
+}
+
+/// The neighbours of a non-core point as bits of its window (`bit = row offset · columns +
+/// column offset`), kept from the core pass so that the cluster pass need not test distances
+/// again. Meaningful only for non-core points whose window [`fits_mask`].
+type NeighbourBits = u128;
+
+fn core_flags<E: PairEps>(
+    patch: &Patch,
+    windows: &[[u32; 4]],
+    eps: E,
+    mu: usize,
+) -> (Vec<bool>, Vec<NeighbourBits>) {
     // Centre row first, then outwards, stopping once μ is reached.
     (0..patch.at.len())
         .into_par_iter()
         .with_min_len(256)
         .map(|k| {
-            let [c0, c1, r0, r1] = windows[k].map(|x| x as usize);
+            let win = windows[k].map(|x| x as usize);
+            let [c0, c1, r0, r1] = win;
             let (p, _) = patch.point(k);
             let lv = patch.at[k].1 as usize;
-            let run = |row: usize| patch.count_row(eps, p, row, c0, c1);
-            let mut count = run(lv);
-            let mut d = 1;
-            while count < mu && (lv >= r0 + d || lv + d <= r1) {
-                if lv >= r0 + d {
-                    count += run(lv - d);
+            if fits_mask(&win) {
+                // One run per row; lanes past the window never hit (window bound).
+                let cols = c1 - c0 + 1;
+                let mut mask: NeighbourBits = 0;
+                let mut count = 0;
+                let mut row_bits = |row: usize| {
+                    let s = row * patch.stride + c0;
+                    let bits = if cols <= SHORT_RUN {
+                        patch.run_hits::<SHORT_RUN, E>(eps, p, s)
+                    } else {
+                        patch.run_hits::<RUN, E>(eps, p, s)
+                    };
+                    // Lanes past the window never hit (window bound); masked anyway so that a row's
+                    // bits cannot spill into the next row's.
+                    let bits = bits & (u32::MAX >> (32 - cols));
+                    mask |= NeighbourBits::from(bits) << ((row - r0) * cols);
+                    bits.count_ones() as usize
+                };
+                count += row_bits(lv);
+                let mut d = 1;
+                while count < mu && (lv >= r0 + d || lv + d <= r1) {
+                    if lv >= r0 + d {
+                        count += row_bits(lv - d);
+                    }
+                    if lv + d <= r1 {
+                        count += row_bits(lv + d);
+                    }
+                    d += 1;
                 }
-                if lv + d <= r1 {
-                    count += run(lv + d);
+                (count >= mu, mask)
+            } else {
+                let run = |row: usize| patch.count_row(eps, p, row, c0, c1);
+                let mut count = run(lv);
+                let mut d = 1;
+                while count < mu && (lv >= r0 + d || lv + d <= r1) {
+                    if lv >= r0 + d {
+                        count += run(lv - d);
+                    }
+                    if lv + d <= r1 {
+                        count += run(lv + d);
+                    }
+                    d += 1;
                 }
-                d += 1;
+                (count >= mu, 0)
             }
-            count >= mu
         })
-        .collect()
+        .unzip()
 }
 
 fn link<E: PairEps>(
@@ -547,6 +605,7 @@ fn link<E: PairEps>(
     windows: &[[u32; 4]],
     eps: E,
     is_core: &[bool],
+    neighbours: &[NeighbourBits],
     sets: &MinRootSets,
     nearest: &NearestCore,
 ) {
@@ -610,9 +669,33 @@ fn link<E: PairEps>(
                 }
             } else {
                 // Not core: the nearest core neighbour over the whole window, ties to the lowest
-                // index.
+                // index; from the neighbour bits of the core pass when the window fits them.
                 let mut best: Option<(f32, u32)> = None;
+                let mut consider = |i: usize| {
+                    let (dx, dy, dz) = (p.0 - patch.xs[i], p.1 - patch.ys[i], p.2 - patch.zs[i]);
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    let j = patch.index[i];
+                    if best.is_none_or(|(bd, bj)| d2 < bd || (d2 == bd && j < bj)) {
+                        best = Some((d2, j));
+                    }
+                };
+                let win = [c0, c1, r0, r1];
+                if fits_mask(&win) {
+                    let cols = c1 - c0 + 1;
+                    let mut bits = neighbours[k];
+                    while bits != 0 {
+                        let b = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let i = (r0 + b / cols) * patch.stride + c0 + b % cols;
+                        if core_grid[i] != 0 {
+                            consider(i);
+                        }
+                    }
+                }
                 for row in r0..=r1 {
+                    if fits_mask(&win) {
+                        break;
+                    }
                     let mut col = c0;
                     while col <= c1 {
                         let s = row * patch.stride + col;
@@ -625,12 +708,7 @@ fn link<E: PairEps>(
                         while bits != 0 {
                             let i = s + bits.trailing_zeros() as usize;
                             bits &= bits - 1;
-                            let (dx, dy, dz) = (p.0 - patch.xs[i], p.1 - patch.ys[i], p.2 - patch.zs[i]);
-                            let d2 = dx * dx + dy * dy + dz * dz;
-                            let j = patch.index[i];
-                            if best.is_none_or(|(bd, bj)| d2 < bd || (d2 == bd && j < bj)) {
-                                best = Some((d2, j));
-                            }
+                            consider(i);
                         }
                         col += RUN;
                     }
@@ -699,7 +777,7 @@ pub fn dbscan_organized(
         .with_min_len(1024)
         .map(|k| patch.window(k_intr, &eps, k).map(|x| x as u32))
         .collect();
-    let is_core = match eps {
+    let (is_core, neighbours) = match eps {
         Eps::Fixed { eps_m } => core_flags(&patch, &windows, FixedEps2(eps_m * eps_m), mu),
         Eps::RangeAdaptive { min_m, slope } => core_flags(&patch, &windows, AdaptiveEps { min_m, slope }, mu),
     };
@@ -713,6 +791,7 @@ pub fn dbscan_organized(
             &windows,
             FixedEps2(eps_m * eps_m),
             &is_core,
+            &neighbours,
             &sets,
             &nearest,
         ),
@@ -721,6 +800,7 @@ pub fn dbscan_organized(
             &windows,
             AdaptiveEps { min_m, slope },
             &is_core,
+            &neighbours,
             &sets,
             &nearest,
         ),
