@@ -179,6 +179,15 @@ pub fn corners_of_obb(obb: &crate::geometry::Obb) -> [Point3<f64>; 8] {
 /// Projects a camera-frame point (m) to pixel coordinates `(u, v)` with the pinhole model;
 /// `None` when the point is closer than [`NEAR_Z_M`] along the optical axis or not finite.
 /// Pixel centres are at integer coordinates.
+///
+/// ```
+/// use nalgebra::Point3;
+/// use pickcell::overlay::project_to_pixel;
+/// use pickcell_camera::Intrinsics;
+/// let k = Intrinsics { width: 640, height: 480, fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0 };
+/// assert_eq!(project_to_pixel(&k, &Point3::new(0.1, -0.1, 1.0)), Some((370.0, 190.0)));
+/// assert_eq!(project_to_pixel(&k, &Point3::new(0.1, 0.0, -1.0)), None);
+/// ```
 pub fn project_to_pixel(intrinsics: &Intrinsics, point_in_camera: &Point3<f64>) -> Option<(f64, f64)> {
     let p = point_in_camera;
     if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) || p.z < NEAR_Z_M {
@@ -220,6 +229,28 @@ const HALO: [u8; 3] = [0, 0, 0];
 /// `intrinsics` projects box corners and grasp frames (camera frame, metres); they should be the
 /// colour camera's. An image whose buffer does not match its size is replaced by a black one of
 /// that size. See the module documentation for what is drawn.
+///
+/// ```
+/// use nalgebra::{Matrix3, Point3, Vector3};
+/// use pickcell::overlay::{OverlayItem, instance_color, obb_corners, render_overlay};
+/// use pickcell_camera::{ColorImage, Intrinsics};
+/// let k = Intrinsics { width: 640, height: 480, fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0 };
+/// let black = ColorImage { width: 640, height: 480, data: vec![0; 640 * 480 * 3] };
+/// let cube = obb_corners(&Point3::new(0.0, 0.0, 1.1), &Matrix3::identity(), &Vector3::repeat(0.1));
+/// let item = OverlayItem {
+///     id: 1,
+///     class_name: "can".into(),
+///     score: 0.9,
+///     mask: None,
+///     rejection: None,
+///     obb_corners_in_camera: Some(cube),
+///     grasp: None,
+/// };
+/// let picture = render_overlay(&black, &k, &[item]);
+/// // The near face's left edge is the line u = 320 - 500 * 0.1 / 1.0 = 270.
+/// let at = |x: usize, y: usize| &picture.data[(y * 640 + x) * 3..(y * 640 + x) * 3 + 3];
+/// assert_eq!(at(270, 240), instance_color(1));
+/// ```
 pub fn render_overlay(color: &ColorImage, intrinsics: &Intrinsics, items: &[OverlayItem]) -> ColorImage {
     render_overlay_with(color, intrinsics, items, &OverlayStyle::default())
 }
