@@ -267,16 +267,23 @@ impl Localizer {
         })
     }
 
-    /// The dominant plane of the points outside every mask, normal towards the camera.
+    /// The dominant plane of the points outside every object mask, normal towards the camera.
+    /// Masks that cover more than a quarter of the frame (a `dining table`, the floor) are
+    /// surfaces, not objects, and stay in the search.
     fn support_plane(
         &self,
         cloud: &OrganizedCloud,
         detections: &[Detection],
     ) -> Result<Option<(Plane, usize)>, GeometryError> {
         let w = cloud.width();
+        let frame_pixels = w as usize * cloud.height() as usize;
+        let objects: Vec<&Detection> = detections
+            .iter()
+            .filter(|d| d.mask.count() * 4 <= frame_pixels)
+            .collect();
         let outside = cloud.select_where(|i, _| {
             let (x, y) = (i as u32 % w, i as u32 / w);
-            !detections.iter().any(|d| d.mask.contains(x, y))
+            !objects.iter().any(|d| d.mask.contains(x, y))
         });
         let points = outside.points(cloud);
         let reduced = crate::geometry::voxel_down_sample(&points, self.config.support_voxel_m as f32)?;

@@ -33,6 +33,13 @@ pub struct LocateArgs {
     /// ONNX model for `--detector onnx`.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Class names for `--detector onnx` when the model carries none: `coco80`, `taco28`,
+    /// `taco60`, a `.tsv` (TACO's categories) or a file with one name a line.
+    #[arg(long)]
+    pub labels: Option<String>,
+    /// Score threshold for `--detector onnx` (0..1).
+    #[arg(long)]
+    pub confidence: Option<f32>,
     /// Frames to process; default: 1 from a live or simulated camera, every frame of a recording.
     #[arg(long)]
     pub frames: Option<u64>,
@@ -87,6 +94,16 @@ pub fn effective_config(args: &LocateArgs) -> anyhow::Result<Config> {
         }
         (Some(other), _) => anyhow::bail!("unknown detector {other}"),
         (None, None) => {}
+    }
+    if let DetectorConfig::Onnx(onnx) = &mut config.detector {
+        if let Some(labels) = &args.labels {
+            onnx.labels = Some(crate::perception::onnx::LabelsConfig::from_cli(labels));
+        }
+        if let Some(c) = args.confidence {
+            onnx.confidence_threshold = c;
+        }
+    } else if args.labels.is_some() || args.confidence.is_some() {
+        anyhow::bail!("--labels and --confidence apply to --detector onnx only");
     }
     let problems = config.validate();
     if !problems.is_empty() {
