@@ -149,15 +149,25 @@ mod tests {
             rotation: [[1.1, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             translation_m: [0.0; 3],
         };
-        assert!(scaled.base_from_camera().unwrap_err().contains("not orthonormal"));
+        assert!(
+            scaled
+                .base_from_camera()
+                .expect_err("scaled")
+                .contains("not orthonormal")
+        );
         let mirror = HandEyeConfig::MatrixMetres {
             rotation: [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             translation_m: [0.0; 3],
         };
-        assert!(mirror.base_from_camera().unwrap_err().contains("reflection"));
+        assert!(
+            mirror
+                .base_from_camera()
+                .expect_err("mirror")
+                .contains("reflection")
+        );
         let nan = HandEyeConfig::Pose {
             pose: [0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0],
         };
-        assert!(nan.base_from_camera().unwrap_err().contains("non-finite"));
+        assert!(nan.base_from_camera().expect_err("nan").contains("non-finite"));
     }
 }

@@ -165,7 +165,7 @@ pub fn plan_top_down_grasp(obb: &BoxInBase, points: usize, cfg: &GraspConfig) ->
         (others[1], others[0])
     };
     let width_m = obb.extents[narrow];
-    if !(width_m > 0.0) {
+    if width_m.is_nan() || width_m <= 0.0 {
         return Err(Rejection::Degenerate {
             what: format!("zero width across the fingers ({width_m} m)"),
         });

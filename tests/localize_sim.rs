@@ -20,6 +20,7 @@
 
 use nalgebra::{Point3, Vector3};
 use pickcell::config::Config;
+use pickcell::grasp::Rejection;
 use pickcell::localize::{InstanceReport, Localizer};
 use pickcell::perception::{Detection, Mask};
 use pickcell_camera::Camera;
@@ -207,11 +208,15 @@ fn grasps_close_across_the_narrow_side_of_the_true_object() {
         let t = truth.object(*id).expect("truth");
         let Some(g) = &inst.grasp else {
             // Only an object wider than the gripper may go without a grasp.
-            let narrow = t.size_m.x.min(t.size_m.y).min(t.size_m.z);
+            // Only an object too wide for the gripper may go without a grasp, and the width
+            // that was too much is one of its true extents.
+            let Some(Rejection::TooWide { width_m, .. }) = inst.rejection else {
+                panic!("object {id}: no grasp: {:?}", inst.rejection)
+            };
             assert!(
-                narrow + 0.01 > 0.085 || matches!(inst.rejection, Some(_)),
-                "object {id}: {:?}",
-                inst.rejection
+                t.size_m.iter().any(|e| (e - width_m).abs() < 0.016),
+                "object {id}: width {width_m} vs {:?}",
+                t.size_m
             );
             continue;
         };
