@@ -85,9 +85,10 @@ fn exercise(rng: &mut ChaCha8Rng, bytes: &[u8]) -> usize {
                     for dir in [Direction::ClientToController, Direction::ControllerToClient] {
                         if let Ok(p) = Package::decode(dir, raw.code, &raw.payload) {
                             accepted += 1;
+                            // Byte-level idempotence (a NaN frequency is not equal to itself).
                             let again = p.encode().expect("an accepted package re-encodes");
                             let back = Package::decode(dir, again[2], &again[3..]).expect("and decodes");
-                            assert_eq!(back, p, "round trip of {p:?}");
+                            assert_eq!(back.encode().expect("re-encodes"), again, "round trip of {p:?}");
                         }
                     }
                     let types: Vec<ValueType> = (0..rng.random_range(0..6))
@@ -95,8 +96,9 @@ fn exercise(rng: &mut ChaCha8Rng, bytes: &[u8]) -> usize {
                         .collect();
                     if let Ok(values) = codec::decode_values(&types, &raw.payload) {
                         let again = codec::encode_values(&types, &values).expect("values re-encode");
-                        // Bools other than 0/1 normalise; everything else is bit-exact.
-                        assert_eq!(codec::decode_values(&types, &again).expect("decode"), values);
+                        // Bools other than 0/1 normalise once; then the bytes are stable.
+                        let back = codec::decode_values(&types, &again).expect("decode");
+                        assert_eq!(codec::encode_values(&types, &back).expect("encode"), again);
                     }
                 }
                 Ok(None) => break,

@@ -1,6 +1,6 @@
 //! Fuzz target: any bytes through the RTDE package reader, both decoders, and the value
-//! decoder with a recipe taken from the input; whatever decodes must re-encode and decode to
-//! the same package.
+//! decoder with a recipe taken from the input; whatever decodes must re-encode to bytes that
+//! decode and re-encode to the same bytes (NaN compares unequal, bytes do not).
 
 #![no_main]
 
@@ -33,14 +33,16 @@ fuzz_target!(|data: &[u8]| {
                 Ok(Some(raw)) => {
                     for dir in [Direction::ClientToController, Direction::ControllerToClient] {
                         if let Ok(p) = Package::decode(dir, raw.code, &raw.payload) {
+                            // Byte-level idempotence (a NaN frequency is not equal to itself).
                             let again = p.encode().expect("accepted packages re-encode");
                             let back = Package::decode(dir, again[2], &again[3..]).expect("and decode");
-                            assert_eq!(back, p);
+                            assert_eq!(back.encode().expect("re-encode"), again);
                         }
                     }
                     if let Ok(values) = codec::decode_values(&types, &raw.payload) {
                         let again = codec::encode_values(&types, &values).expect("values re-encode");
-                        assert_eq!(codec::decode_values(&types, &again).expect("decode"), values);
+                        let back = codec::decode_values(&types, &again).expect("decode");
+                        assert_eq!(codec::encode_values(&types, &back).expect("encode"), again);
                     }
                 }
                 Ok(None) => break,

@@ -504,11 +504,12 @@ pub fn encode_values(types: &[ValueType], values: &[Value]) -> Result<Vec<u8>, C
     Ok(out)
 }
 
-/// Splits a comma-separated name list, dropping the empty name after a trailing comma
-/// (ur_rtde ends its lists with one) and surrounding whitespace.
+/// Splits a comma-separated name list, trimming whitespace and dropping the empty names after
+/// trailing commas (ur_rtde ends its lists with one). An empty name inside the list stays (the
+/// controller answers `NOT_FOUND` for it).
 pub fn split_names(text: &str) -> Vec<String> {
     let mut names: Vec<String> = text.split(',').map(|s| s.trim().to_string()).collect();
-    if names.last().is_some_and(|s| s.is_empty()) {
+    while names.last().is_some_and(|s| s.is_empty()) {
         names.pop();
     }
     names
@@ -973,5 +974,9 @@ mod tests {
     fn trailing_comma_names_drop_the_empty_last() {
         assert_eq!(split_names("timestamp,actual_q,"), vec!["timestamp", "actual_q"]);
         assert_eq!(split_names("timestamp"), vec!["timestamp"]);
+        // Found by the fuzzer: "a,," must split like its re-encoding "a" (idempotent).
+        assert_eq!(split_names("a,,"), vec!["a"]);
+        assert_eq!(split_names("a,,b"), vec!["a", "", "b"]);
+        assert_eq!(split_names(""), Vec::<String>::new());
     }
 }
