@@ -8,6 +8,9 @@
 //! - `command_to_motion_start`: `RtdeArm::move_j` until the RTDE stream reports the joints
 //!   moving (command register → program → motion → back), 100 trials (`--quick`: 20).
 //!
+//! `--addr HOST` measures a controller on HOST's standard ports instead (for example
+//! `pickcell-ursim --host 127.0.0.12 --powered` in its own process, under `chrt -f`).
+//!
 //! Prints one `name: value unit` line per figure, for docs/bench/ur.md.
 
 use std::time::{Duration, Instant};
@@ -17,9 +20,22 @@ use pickcell_ur::control::{RtdeArm, RtdeArmConfig};
 use pickcell_ur::rtde::RtdeConnection;
 use pickcell_ur::sim::{SimConfig, SimController};
 
-async fn rtde_receive(duration: Duration) -> anyhow::Result<()> {
-    let sim = SimController::spawn(SimConfig::default().running()).await?;
-    let addr = sim.addresses().rtde.to_string();
+/// The simulator in this process, or `None` with `--addr HOST` (a controller, or
+/// `pickcell-ursim --powered` in its own process, on the standard ports of HOST).
+async fn controller(external: Option<&str>) -> anyhow::Result<(Option<SimController>, String, u16, u16)> {
+    Ok(match external {
+        Some(host) => (None, host.to_string(), 30004, 30002),
+        None => {
+            let sim = SimController::spawn(SimConfig::default().running()).await?;
+            let a = sim.addresses();
+            (Some(sim), a.rtde.ip().to_string(), a.rtde.port(), a.secondary.port())
+        }
+    })
+}
+
+async fn rtde_receive(duration: Duration, external: Option<&str>) -> anyhow::Result<()> {
+    let (sim, host, rtde_port, _) = controller(external).await?;
+    let addr = format!("{host}:{rtde_port}");
     let mut conn = RtdeConnection::connect(&addr, Duration::from_secs(1), Duration::from_secs(1)).await?;
     conn.negotiate_protocol_version().await?;
     let version = conn.controller_version().await?;
@@ -86,16 +102,17 @@ async fn rtde_receive(duration: Duration) -> anyhow::Result<()> {
         "rtde_receive.controller_clock_behind_wall_ms: {:.1}",
         (wall - controller) * 1e3
     );
-    sim.shutdown().await;
+    if let Some(sim) = sim {
+        sim.shutdown().await;
+    }
     Ok(())
 }
 
-async fn command_to_motion_start(trials: usize) -> anyhow::Result<()> {
-    let sim = SimController::spawn(SimConfig::default().running()).await?;
-    let a = sim.addresses();
-    let mut cfg = RtdeArmConfig::new(a.rtde.ip().to_string());
-    cfg.rtde_port = a.rtde.port();
-    cfg.script_port = a.secondary.port();
+async fn command_to_motion_start(trials: usize, external: Option<&str>) -> anyhow::Result<()> {
+    let (_sim, host, rtde_port, script_port) = controller(external).await?;
+    let mut cfg = RtdeArmConfig::new(host);
+    cfg.rtde_port = rtde_port;
+    cfg.script_port = script_port;
     let arm = RtdeArm::connect(cfg).await?;
     let mut watch = arm.rtde().subscribe();
     let home = arm.state()?.actual_q;
@@ -149,20 +166,27 @@ async fn command_to_motion_start(trials: usize) -> anyhow::Result<()> {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
-    let only = args.iter().skip(1).find(|a| !a.starts_with("--")).cloned();
+    let external = args.iter().position(|a| a == "--addr").and_then(|i| args.get(i + 1)).cloned();
+    let only = args
+        .iter()
+        .enumerate()
+        .skip(1)
+        .find(|(i, a)| !a.starts_with("--") && args.get(i - 1).is_none_or(|p| p != "--addr"))
+        .map(|(_, a)| a.clone());
+    let external = external.as_deref();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
     runtime.block_on(async {
         if only.as_deref().is_none_or(|o| "rtde_receive".contains(o)) {
-            rtde_receive(Duration::from_secs(if quick { 10 } else { 600 })).await?;
+            rtde_receive(Duration::from_secs(if quick { 10 } else { 600 }), external).await?;
         }
         if only
             .as_deref()
             .is_none_or(|o| "command_to_motion_start".contains(o))
         {
-            command_to_motion_start(if quick { 20 } else { 100 }).await?;
+            command_to_motion_start(if quick { 20 } else { 100 }, external).await?;
         }
         Ok(())
     })
