@@ -28,7 +28,12 @@ async fn controller(external: Option<&str>) -> anyhow::Result<(Option<SimControl
         None => {
             let sim = SimController::spawn(SimConfig::default().running()).await?;
             let a = sim.addresses();
-            (Some(sim), a.rtde.ip().to_string(), a.rtde.port(), a.secondary.port())
+            (
+                Some(sim),
+                a.rtde.ip().to_string(),
+                a.rtde.port(),
+                a.secondary.port(),
+            )
         }
     })
 }
@@ -166,7 +171,11 @@ async fn command_to_motion_start(trials: usize, external: Option<&str>) -> anyho
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick");
-    let external = args.iter().position(|a| a == "--addr").and_then(|i| args.get(i + 1)).cloned();
+    let external = args
+        .iter()
+        .position(|a| a == "--addr")
+        .and_then(|i| args.get(i + 1))
+        .cloned();
     let only = args
         .iter()
         .enumerate()

@@ -78,12 +78,16 @@ async fn a_scheduled_protective_stop_happens_at_its_time() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_simulator_serves_loopback_only() {
-    let mut cfg = SimConfig::default();
-    cfg.host = IpAddr::V4(Ipv4Addr::UNSPECIFIED);
+    let cfg = SimConfig {
+        host: IpAddr::V4(Ipv4Addr::UNSPECIFIED),
+        ..SimConfig::default()
+    };
     let err = SimController::spawn(cfg).await.expect_err("0.0.0.0 is refused");
     assert!(err.to_string().contains("not a loopback address"), "{err}");
-    let mut cfg = SimConfig::default();
-    cfg.host = IpAddr::V4(Ipv4Addr::new(127, 0, 0, 42));
+    let cfg = SimConfig {
+        host: IpAddr::V4(Ipv4Addr::new(127, 0, 0, 42)),
+        ..SimConfig::default()
+    };
     let sim = SimController::spawn(cfg).await.expect("any 127.0.0.N works");
     assert_eq!(
         sim.addresses().rtde.ip(),
