@@ -395,3 +395,35 @@ async fn text_messages_reach_subscribers_and_do_not_break_the_stream() {
         "the message did not break the stream"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reconnect_backoff_doubles_up_to_its_cap() {
+    let sim = running_sim().await;
+    let mut cfg = RtdeClientConfig::new(sim.addresses().rtde.to_string(), names(&["timestamp"]), vec![]);
+    cfg.backoff_initial = Duration::from_millis(10);
+    cfg.backoff_max = Duration::from_millis(40);
+    let client = RtdeClient::connect(cfg).await.expect("connects");
+    sim.shutdown().await; // the controller is gone for good: every attempt is refused
+    let mut status = client.status_watch();
+    let start = std::time::Instant::now();
+    tokio::time::timeout(
+        Duration::from_secs(1),
+        status.wait_for(|s| matches!(s, LinkStatus::Reconnecting { .. })),
+    )
+    .await
+    .expect("noticed")
+    .expect("open");
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    let LinkStatus::Reconnecting { attempt, last_error } = client.status() else {
+        panic!("{:?}", client.status())
+    };
+    let elapsed = start.elapsed().as_secs_f64();
+    // Capped at 40 ms: about 10 + 20 + 40 n ms for n attempts, so 600 ms gives more than 9;
+    // uncapped doubling would give 6. Never faster than the cap allows either.
+    assert!(attempt >= 9, "{attempt} attempts in {elapsed:.2} s");
+    assert!(
+        f64::from(attempt) <= 3.0 + elapsed / 0.04,
+        "{attempt} attempts in {elapsed:.2} s"
+    );
+    assert!(last_error.contains("connect"), "{last_error}");
+}
