@@ -3,7 +3,8 @@
 //! Voxel `(i, j, k)` is the half-open cube `[i·leaf, (i+1)·leaf) x ...` in the input's frame
 //! (the grid is anchored at the origin, so the result does not depend on which points are
 //! present elsewhere). Output order is the order in which voxels are first met in the input, so
-//! the result is deterministic. Non-finite points are dropped.
+//! the result is deterministic. Non-finite points are dropped. (Voxel indices are computed as
+//! `floor(c / leaf)` in f64 up to about 1e-9 of a leaf at the faces.)
 
 use nalgebra::{Point3, Vector3};
 
@@ -29,27 +30,29 @@ const AXIS_HALF: i64 = 1 << (AXIS_BITS - 1);
 pub fn voxel_down_sample(points: &[Point3<f32>], leaf_m: f32) -> Result<Vec<Point3<f32>>, GeometryError> {
     super::positive("leaf_m", f64::from(leaf_m))?;
     let inv = 1.0 / f64::from(leaf_m);
-    // Open addressing, linear probing, table at least twice the input so probes stay short.
-    let cap = (points.len() * 2).next_power_of_two().max(16);
-    let mask = cap - 1;
-    let mut slots: Vec<u32> = vec![u32::MAX; cap];
+    // Open addressing, linear probing, Fibonacci hashing on the top bits. The table grows with
+    // the voxels (kept at most half full), not with the points, so it stays in cache.
+    let mut bits = 10u32;
+    let mut slots: Vec<u32> = vec![u32::MAX; 1 << bits];
     let mut keys: Vec<u64> = Vec::new();
     let mut sums: Vec<(Vector3<f64>, u32)> = Vec::new();
+    let slot_of = |key: u64, bits: u32| (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - bits)) as usize;
     // Consecutive points of an organized cloud mostly share a voxel: remember the last one.
     let mut last: Option<(u64, usize)> = None;
     for p in points {
         let Some(key) = voxel_key(p, inv) else {
             continue;
         };
-        if let Some((k, slot)) = last
+        if let Some((k, v)) = last
             && k == key
         {
-            let acc = &mut sums[slot];
+            let acc = &mut sums[v];
             acc.0 += p.coords.cast::<f64>();
             acc.1 += 1;
             continue;
         }
-        let mut h = (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 20) as usize & mask;
+        let mask = (1usize << bits) - 1;
+        let mut h = slot_of(key, bits);
         loop {
             let s = slots[h];
             if s == u32::MAX {
@@ -57,6 +60,18 @@ pub fn voxel_down_sample(points: &[Point3<f32>], leaf_m: f32) -> Result<Vec<Poin
                 last = Some((key, keys.len()));
                 keys.push(key);
                 sums.push((p.coords.cast::<f64>(), 1));
+                if keys.len() * 2 > slots.len() {
+                    bits += 1;
+                    slots = vec![u32::MAX; 1 << bits];
+                    let mask = (1usize << bits) - 1;
+                    for (v, &k) in keys.iter().enumerate() {
+                        let mut h = slot_of(k, bits);
+                        while slots[h] != u32::MAX {
+                            h = (h + 1) & mask;
+                        }
+                        slots[h] = v as u32;
+                    }
+                }
                 break;
             }
             if keys[s as usize] == key {
@@ -78,14 +93,13 @@ pub fn voxel_down_sample(points: &[Point3<f32>], leaf_m: f32) -> Result<Vec<Poin
 fn voxel_key(p: &Point3<f32>, inv_leaf: f64) -> Option<u64> {
     let mut key = 0u64;
     for c in [p.x, p.y, p.z] {
-        let t = f64::from(c) * inv_leaf;
-        // NaN fails both comparisons' complement, so it is refused here too.
-        if !(t >= -(AXIS_HALF as f64) && t < AXIS_HALF as f64) {
+        // Shifted to be non-negative, where truncation is floor: `floor(t) + AXIS_HALF`.
+        let t = f64::from(c) * inv_leaf + AXIS_HALF as f64;
+        // NaN fails the comparison too.
+        if !(t >= 0.0 && t < (2 * AXIS_HALF) as f64) {
             return None;
         }
-        // floor(t) without a libm call: truncate, then step down for negative non-integers.
-        let i = t as i64 - i64::from(t < (t as i64) as f64);
-        key = (key << AXIS_BITS) | ((i + AXIS_HALF) as u64);
+        key = (key << AXIS_BITS) | t as u64;
     }
     Some(key)
 }
