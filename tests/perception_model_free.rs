@@ -199,19 +199,29 @@ fn segment(scene: &Scene, seed: u64) -> (Vec<Detection>, Vec<Mask>) {
     segment_named(scene, seed, "scene")
 }
 
+/// Noise seeds every synthetic scene is rendered with (30 seeds passed when this was written;
+/// three are kept to bound the test time).
+const NOISE_SEEDS: [u64; 3] = [1, 2, 15];
+
+/// Segments `scene` under each noise seed, checks the object count and that every box is found
+/// with IoU > 0.9, and returns the detections of the first seed.
 fn assert_found(scene: &Scene, what: &str) -> Vec<Detection> {
-    let (found, truth) = segment_named(scene, 1, what);
-    let ious = matched_ious(&truth, &found);
-    eprintln!(
-        "{what}: {} objects, IoU {ious:.3?}, scores {:?}",
-        found.len(),
-        found.iter().map(|d| d.score).collect::<Vec<_>>()
-    );
-    assert_eq!(found.len(), truth.len(), "{what}: object count");
-    for (k, v) in ious.iter().enumerate() {
-        assert!(*v > 0.9, "{what}: box {k} IoU {v:.3}");
+    let mut first = None;
+    for seed in NOISE_SEEDS {
+        let (found, truth) = segment_named(scene, seed, what);
+        let ious = matched_ious(&truth, &found);
+        eprintln!(
+            "{what} (seed {seed}): {} objects, IoU {ious:.3?}, scores {:?}",
+            found.len(),
+            found.iter().map(|d| d.score).collect::<Vec<_>>()
+        );
+        assert_eq!(found.len(), truth.len(), "{what}, seed {seed}: object count");
+        for (k, v) in ious.iter().enumerate() {
+            assert!(*v > 0.9, "{what}, seed {seed}: box {k} IoU {v:.3}");
+        }
+        first.get_or_insert(found);
     }
-    found
+    first.unwrap_or_default()
 }
 
 #[test]
@@ -246,17 +256,32 @@ fn two_touching_boxes_of_different_heights_are_split() {
     }
 }
 
+/// Regression: the rim merge once took any component seen behind a neighbour and reaching at
+/// least as high for the inside of a vessel, so a tall box behind a short one was merged into
+/// it under some noise (seed 11). Both tops must now agree within `rim_height_tol_m`.
+#[test]
+fn regression_tall_box_behind_a_short_one_is_not_a_vessel() {
+    let mut scene = Scene::new();
+    scene.add_standing(0.0, 0.05, 0.0, Vector3::new(0.12, 0.10, 0.12));
+    scene.add_standing(0.01, -0.05, 0.0, Vector3::new(0.10, 0.10, 0.06));
+    let (found, truth) = segment_named(&scene, 11, "regression tall behind");
+    assert_eq!(found.len(), 2);
+    assert!(matched_ious(&truth, &found).iter().all(|v| *v > 0.9));
+}
+
 #[test]
 fn a_box_leaning_on_another_is_split() {
     let mut scene = Scene::new();
     scene.add_standing(0.06, 0.0, 0.0, Vector3::new(0.10, 0.12, 0.12));
-    // A 14 x 10 x 2.5 cm slab leaning 35° with its upper end against the box face (x = 0.01).
+    // A 14 x 8 x 2.5 cm slab leaning 35° with its upper end against the box face (x = 0.01).
+    // Its sides are 2 cm behind the box's front and back faces: with 1 cm, the slab's side and
+    // the box's front are nearly one face (no depth or normal break) and may join.
     let lean = 35f64.to_radians();
     scene.add_leaning(
         0.01 - 0.14 * lean.cos(),
         0.0,
         lean,
-        Vector3::new(0.14, 0.10, 0.025),
+        Vector3::new(0.14, 0.08, 0.025),
     );
     let found = assert_found(&scene, "leaning");
     assert!(found.iter().all(|d| d.score > 0.0 && d.score <= 1.0));

@@ -92,11 +92,11 @@ pub struct ModelFreeConfig {
     /// Two components are merged as the outside and the inside of one vessel seen over its rim
     /// (a mug, a bowl) when at least this share of one's outline runs along the other (within
     /// a few pixels: the rim itself often has no depth), one lies behind the other along
-    /// nearly all of that stretch, and the one behind reaches as high above the plane as the
-    /// one in front, within `rim_height_tol_m`. `0..=1`; 1 turns merging off in practice.
+    /// nearly all of that stretch, and both reach the same height above the plane (the rim),
+    /// within `rim_height_tol_m`. `0..=1`; 1 turns merging off in practice.
     pub rim_merge_fraction: f32,
-    /// Height tolerance of the rim merge, m: a lower box seen behind a taller one is more than
-    /// this below the taller one's top and stays apart.
+    /// Height tolerance of the rim merge, m: boxes of different heights, one seen behind the
+    /// other, differ by more than this at their tops and stay apart.
     pub rim_height_tol_m: f32,
     /// Least pixel count of an object; smaller pieces are fragments.
     pub min_points: usize,
@@ -798,7 +798,7 @@ fn merge_rims(
         } else {
             continue;
         };
-        if top[back as usize] + c.rim_height_tol_m >= top[front as usize] {
+        if (top[back as usize] - top[front as usize]).abs() <= c.rim_height_tol_m {
             let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
             parent[ra.max(rb) as usize] = ra.min(rb);
         }
