@@ -2,8 +2,8 @@
 //! rule, report every problem with its file and key, and only then build anything.
 //!
 //! Sections: `[camera]` (tagged by `kind`: `sim`, `scenes`, `bag`), `[detector]` (`kind`:
-//! `model_free`, `mask_file`, `onnx`), `[localization]`, `[hand_eye]`, `[grasp]`, and an optional
-//! `[robot]`. Unknown keys are errors. Units are in the key names.
+//! `model_free`, `mask_file`, `onnx`), `[localization]`, `[hand_eye]`, `[grasp]`, `[safety]`
+//! and an optional `[robot]`. Unknown keys are errors. Units are in the key names.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -35,6 +35,11 @@ pub struct Config {
     pub hand_eye: HandEyeSection,
     /// Grasp planning.
     pub grasp: GraspConfig,
+    /// The robot, when the cell has one configured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<pickcell_ur::config::RobotConfig>,
+    /// Safety limits every motion passes (workspace, speeds, joint limits, state age).
+    pub safety: pickcell_ur::safety::SafetyConfig,
 }
 
 /// `[hand_eye]`: `base_from_camera` in one of the forms of [`HandEyeConfig`].
@@ -172,6 +177,17 @@ impl Config {
             p.push("hand_eye.base_from_camera", e);
         }
         validate_grasp(&self.grasp, &mut p, "grasp");
+        if let Some(robot) = &self.robot {
+            for problem in robot.problems() {
+                p.push(format!("robot.{}", problem.key), problem.message);
+            }
+        }
+        for problem in self.safety.problems() {
+            match problem {
+                pickcell_ur::arm::ArmError::Config { key, reason } => p.push(format!("safety.{key}"), reason),
+                other => p.push("safety", other.to_string()),
+            }
+        }
         p.into_vec()
     }
 

@@ -198,13 +198,15 @@ fn a_bad_config_stops_before_anything_runs_naming_file_and_key() {
     let text = default
         .replace("max_opening_m = 0.085", "max_opening_m = -0.085")
         .replace("support_distance_m = 0.008", "support_distance_m = nan")
-        .replace("min_m = [-0.20, -0.70, -0.05]", "min_m = [1.0, -0.70, -0.05]");
+        .replace("min_m = [-0.20, -0.70, -0.05]", "min_m = [1.0, -0.70, -0.05]")
+        .replace("max_tcp_speed_m_s = 0.5", "max_tcp_speed_m_s = -1.0");
     std::fs::write(&bad, text).expect("write");
     let e = Config::load(&bad).expect_err("invalid");
     let keys: Vec<&str> = e.problems.iter().map(|p| p.key.as_str()).collect();
     assert!(keys.contains(&"grasp.max_opening_m"), "{keys:?}");
     assert!(keys.contains(&"localization.support_distance_m"), "{keys:?}");
     assert!(keys.contains(&"grasp.workspace"), "{keys:?}");
+    assert!(keys.contains(&"safety.speed.max_tcp_speed_m_s"), "{keys:?}");
     assert!(e.to_string().contains("values.toml"), "{e}");
 
     // A hand-eye matrix that is not a rotation.
