@@ -682,14 +682,19 @@ fn link<E: PairEps>(
                 let win = [c0, c1, r0, r1];
                 if fits_mask(&win) {
                     let cols = c1 - c0 + 1;
-                    let mut bits = neighbours[k];
-                    while bits != 0 {
-                        let b = bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        let i = (r0 + b / cols) * patch.stride + c0 + b % cols;
-                        if core_grid[i] != 0 {
-                            consider(i);
+                    let row_mask: NeighbourBits = (1 << cols) - 1;
+                    let (mut rest, mut row) = (neighbours[k], r0);
+                    while rest != 0 {
+                        let mut bits = (rest & row_mask) as u32;
+                        while bits != 0 {
+                            let i = row * patch.stride + c0 + bits.trailing_zeros() as usize;
+                            bits &= bits - 1;
+                            if core_grid[i] != 0 {
+                                consider(i);
+                            }
                         }
+                        rest >>= cols;
+                        row += 1;
                     }
                 }
                 for row in r0..=r1 {
