@@ -351,19 +351,35 @@ pub fn dbscan_brute_force(points: &[Point3<f32>], params: &DbscanParams) -> Resu
 /// or `None` when the bound does not apply (`z` not beyond the reach) and the caller must search
 /// everything.
 pub fn window_radius(intrinsics: &Intrinsics, u: u32, v: u32, z: f32, reach_m: f64) -> Option<(u32, u32)> {
+    radius_from_factors(
+        axis_factor(intrinsics.fx, intrinsics.cx, u),
+        axis_factor(intrinsics.fy, intrinsics.cy, v),
+        z,
+        reach_m,
+    )
+}
+
+/// `f · sqrt(1 + ((pixel - c) / f)²)`: the part of the window bound that depends on the column
+/// (with `fx, cx`) or the row (with `fy, cy`) only.
+fn axis_factor(f: f64, c: f64, pixel: u32) -> f64 {
+    let a = (f64::from(pixel) - c) / f;
+    f * (1.0 + a * a).sqrt()
+}
+
+/// [`window_radius`] from the column and row factors of [`axis_factor`].
+#[inline(always)]
+fn radius_from_factors(fu: f64, fv: f64, z: f32, reach_m: f64) -> Option<(u32, u32)> {
     let z = f64::from(z);
+    // The rounding margin of the module docs.
     let r = reach_m * (1.0 + 1e-4) + 1e-5 + 1e-6 * z;
     if z.partial_cmp(&r) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
-    let a = (f64::from(u) - intrinsics.cx) / intrinsics.fx;
-    let b = (f64::from(v) - intrinsics.cy) / intrinsics.fy;
-    let ru = intrinsics.fx * r * (1.0 + a * a).sqrt() / (z - r);
-    let rv = intrinsics.fy * r * (1.0 + b * b).sqrt() / (z - r);
+    let t = r / (z - r);
     // Past u32 the window covers any image anyway.
     Some((
-        ru.floor().min(f64::from(u32::MAX)) as u32,
-        rv.floor().min(f64::from(u32::MAX)) as u32,
+        (fu * t).floor().min(f64::from(u32::MAX)) as u32,
+        (fv * t).floor().min(f64::from(u32::MAX)) as u32,
     ))
 }
 
@@ -403,8 +419,6 @@ impl PairEps for AdaptiveEps {
 /// The selection laid out on its bounding rectangle: coordinates (NaN where not selected, so no
 /// distance test passes there), core flags and the selection index of each pixel.
 struct Patch {
-    x0: u32,
-    y0: u32,
     w: usize,
     h: usize,
     /// Row stride: `w + RUN`, so that a run of `RUN` pixels starting inside a row never leaves
@@ -416,11 +430,15 @@ struct Patch {
     index: Vec<u32>,
     /// Local pixel `(column, row)` of each selected point.
     at: Vec<(u32, u32)>,
+    /// [`axis_factor`] of each local column and row.
+    col_factor: Vec<f64>,
+    row_factor: Vec<f64>,
 }
 
 impl Patch {
     fn new(cloud: &OrganizedCloud, sel: &Selection) -> Self {
         let width = cloud.width();
+        let k = cloud.intrinsics();
         let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
         for &i in &sel.indices {
             let (u, v) = (i % width, i / width);
@@ -435,8 +453,6 @@ impl Patch {
         let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
         let stride = w + RUN;
         let mut patch = Self {
-            x0,
-            y0,
             w,
             h,
             stride,
@@ -445,6 +461,8 @@ impl Patch {
             zs: vec![f32::NAN; stride * h],
             index: vec![u32::MAX; stride * h],
             at: Vec::with_capacity(sel.len()),
+            col_factor: (x0..x0 + w as u32).map(|u| axis_factor(k.fx, k.cx, u)).collect(),
+            row_factor: (y0..y0 + h as u32).map(|v| axis_factor(k.fy, k.cy, v)).collect(),
         };
         let pts = cloud.points();
         for (k, &i) in sel.indices.iter().enumerate() {
@@ -470,10 +488,11 @@ impl Patch {
 
     /// Columns `c0..=c1` and rows `r0..=r1` of the window of selected point `k`, clipped to the
     /// patch, as `[c0, c1, r0, r1]`.
-    fn window(&self, intrinsics: &Intrinsics, eps: &Eps, k: usize) -> [usize; 4] {
+    fn window(&self, eps: &Eps, k: usize) -> [usize; 4] {
         let (lu, lv) = self.at[k];
         let z = self.point(k).0.2;
-        match window_radius(intrinsics, lu + self.x0, lv + self.y0, z, eps.reach(z)) {
+        let (fu, fv) = (self.col_factor[lu as usize], self.row_factor[lv as usize]);
+        match radius_from_factors(fu, fv, z, eps.reach(z)) {
             Some((ru, rv)) => [
                 (lu as usize).saturating_sub(ru as usize),
                 (lu as usize).saturating_add(ru as usize).min(self.w - 1),
@@ -499,19 +518,27 @@ impl Patch {
         bits
     }
 
+    /// Hits among the pixels from local index `s` that are still in the window (`left` of
+    /// them), with the shortest run that covers them, at most `RUN`.
+    #[inline(always)]
+    fn hits<E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize, left: usize) -> u32 {
+        if left <= SHORT_RUN {
+            self.run_hits::<SHORT_RUN, E>(eps, p, s)
+        } else if left <= MID_RUN {
+            self.run_hits::<MID_RUN, E>(eps, p, s)
+        } else {
+            self.run_hits::<RUN, E>(eps, p, s)
+        }
+    }
+
     /// Number of neighbours of `p` among local columns `c0..=c1` of `row`.
     #[inline(always)]
     fn count_row<E: PairEps>(&self, eps: E, p: (f32, f32, f32), row: usize, c0: usize, c1: usize) -> usize {
-        if c1 < c0 + SHORT_RUN {
-            return self
-                .run_hits::<SHORT_RUN, E>(eps, p, row * self.stride + c0)
-                .count_ones() as usize;
-        }
         let mut n = 0;
         let mut col = c0;
         while col <= c1 {
             n += self
-                .run_hits::<RUN, E>(eps, p, row * self.stride + col)
+                .hits(eps, p, row * self.stride + col, c1 + 1 - col)
                 .count_ones() as usize;
             col += RUN;
         }
@@ -523,6 +550,8 @@ impl Patch {
 const RUN: usize = 16;
 /// A shorter run for narrow windows (most windows at seed 1's ε are 7 pixels wide).
 const SHORT_RUN: usize = 8;
+/// A middle run for windows 9 to 12 pixels wide.
+const MID_RUN: usize = 12;
 
 /// Whether the window `[c0, c1, r0, r1]` is small enough for a [`NeighbourBits`] mask.
 #[inline(always)]
@@ -558,11 +587,7 @@ fn core_flags<E: PairEps>(
                 let mut count = 0;
                 let mut row_bits = |row: usize| {
                     let s = row * patch.stride + c0;
-                    let bits = if cols <= SHORT_RUN {
-                        patch.run_hits::<SHORT_RUN, E>(eps, p, s)
-                    } else {
-                        patch.run_hits::<RUN, E>(eps, p, s)
-                    };
+                    let bits = patch.hits(eps, p, s, cols);
                     // Lanes past the window never hit (window bound); masked anyway so that a row's
                     // bits cannot spill into the next row's.
                     let bits = bits & (u32::MAX >> (32 - cols));
@@ -627,13 +652,7 @@ fn link<E: PairEps>(
         }
         bits
     };
-    let hits = |p, s: usize, c1: usize, col: usize| {
-        if c1 < col + SHORT_RUN {
-            patch.run_hits::<SHORT_RUN, E>(eps, p, s)
-        } else {
-            patch.run_hits::<RUN, E>(eps, p, s)
-        }
-    };
+    let hits = |p, s: usize, c1: usize, col: usize| patch.hits(eps, p, s, c1 + 1 - col);
     (0..patch.at.len())
         .into_par_iter()
         .with_min_len(256)
@@ -774,13 +793,12 @@ pub fn dbscan_organized(
         });
     }
     let patch = Patch::new(cloud, sel);
-    let k_intr = cloud.intrinsics();
     let eps = params.eps;
     let mu = params.min_points;
     let windows: Vec<[u32; 4]> = (0..n)
         .into_par_iter()
         .with_min_len(1024)
-        .map(|k| patch.window(k_intr, &eps, k).map(|x| x as u32))
+        .map(|k| patch.window(&eps, k).map(|x| x as u32))
         .collect();
     let (is_core, neighbours) = match eps {
         Eps::Fixed { eps_m } => core_flags(&patch, &windows, FixedEps2(eps_m * eps_m), mu),
