@@ -53,7 +53,9 @@ fn scene_stages(c: &mut Criterion, name: &str, relative: &str) {
     let cloud = OrganizedCloud::from_depth(&scene.depth, &scene.intrinsics).expect("valid scene");
     let valid = cloud.select_valid().points(&cloud);
     let down = voxel_down_sample(&valid, LEAF_M).expect("leaf is positive");
-    let fit = segment_plane(&down, &PLANE).expect("valid parameters").expect("a plane");
+    let fit = segment_plane(&down, &PLANE)
+        .expect("valid parameters")
+        .expect("a plane");
     let off = cloud.select_where(|_, p| fit.plane.signed_distance(p).abs() > PLANE.distance_threshold_m);
     eprintln!(
         "{name}: {} valid points, {} voxels, plane inliers {} (normal {:?}, offset {:.3} m), {} off-plane",
@@ -68,8 +70,12 @@ fn scene_stages(c: &mut Criterion, name: &str, relative: &str) {
     g.bench_function("deproject", |b| {
         b.iter(|| OrganizedCloud::from_depth(black_box(&scene.depth), &scene.intrinsics))
     });
-    g.bench_function("voxel_5mm", |b| b.iter(|| voxel_down_sample(black_box(&valid), LEAF_M)));
-    g.bench_function("plane_ransac", |b| b.iter(|| segment_plane(black_box(&down), &PLANE)));
+    g.bench_function("voxel_5mm", |b| {
+        b.iter(|| voxel_down_sample(black_box(&valid), LEAF_M))
+    });
+    g.bench_function("plane_ransac", |b| {
+        b.iter(|| segment_plane(black_box(&down), &PLANE))
+    });
     g.bench_function("dbscan_off_plane", |b| {
         b.iter(|| dbscan_organized(&cloud, black_box(&off), &DbscanParams::SEED))
     });

@@ -178,7 +178,10 @@ mod tests {
             assert!(r.kept_pixels.iter().all(|&i| cloud.points()[i as usize].z == 0.6));
             // Face: pixels 40..=79 at 0.6 m and f = 500 span 39 * 1.2 mm = 46.8 mm.
             let b = r.obb.expect("a box");
-            assert!((b.extents.x - 0.0468).abs() < 1e-5 && (b.extents.y - 0.0468).abs() < 1e-5, "{b:?}");
+            assert!(
+                (b.extents.x - 0.0468).abs() < 1e-5 && (b.extents.y - 0.0468).abs() < 1e-5,
+                "{b:?}"
+            );
             assert!(b.extents.z < 1e-5);
             let c = b.center;
             assert!((c.x - 0.6 * (59.5 - 60.0) / 500.0).abs() < 1e-5, "{c:?}");
