@@ -69,18 +69,9 @@ pub enum DetectorConfig {
     /// Ground-plane removal and organized segmentation, no model.
     ModelFree(crate::perception::model_free::ModelFreeConfig),
     /// Ground-truth masks from `instance_label.png`.
-    MaskFile(MaskFileConfig),
+    MaskFile(crate::perception::mask_file::MaskFileConfig),
     /// An ONNX instance-segmentation or detection model.
     Onnx(crate::perception::onnx::OnnxConfig),
-}
-
-/// `[detector] kind = "mask_file"`: instance masks from a label image.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MaskFileConfig {
-    /// A fixed `instance_label.png`; when unset, the one beside each recorded scene is read.
-    #[serde(default)]
-    pub path: Option<PathBuf>,
 }
 
 /// A config that cannot be used, with every problem found.
@@ -210,7 +201,9 @@ impl Config {
                     fix(rt);
                 }
             }
-            DetectorConfig::MaskFile(MaskFileConfig { path: Some(path) }) => fix(path),
+            DetectorConfig::MaskFile(crate::perception::mask_file::MaskFileConfig {
+                label_path: Some(path),
+            }) => fix(path),
             _ => {}
         }
     }

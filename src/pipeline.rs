@@ -30,10 +30,7 @@ pub fn build_camera(config: &CameraConfig) -> Result<Box<dyn Camera>, CameraErro
 pub fn build_detector(config: &DetectorConfig) -> Result<Box<dyn Detector>, PerceptionError> {
     Ok(match config {
         DetectorConfig::ModelFree(c) => Box::new(ModelFreeSegmenter::new(c.clone())?),
-        DetectorConfig::MaskFile(c) => match &c.path {
-            Some(path) => Box::new(MaskFileDetector::fixed(path.clone())?),
-            None => Box::new(MaskFileDetector::beside_frame()),
-        },
+        DetectorConfig::MaskFile(c) => Box::new(MaskFileDetector::from_config(c)?),
         DetectorConfig::Onnx(c) => Box::new(OnnxDetector::new(c)?),
     })
 }

@@ -9,9 +9,10 @@ use std::time::Instant;
 use anyhow::Context;
 use pickcell_camera::CameraError;
 
-use crate::config::{CameraConfig, Config, DetectorConfig, MaskFileConfig};
+use crate::config::{CameraConfig, Config, DetectorConfig};
 use crate::localize::{FrameReport, InstanceReport};
 use crate::overlay::{GraspMarker, OverlayItem, render_overlay, write_png};
+use crate::perception::mask_file::MaskFileConfig;
 use crate::pipeline::{Perception, build_camera, build_detector};
 
 /// Arguments of `pickcell locate`.
@@ -86,7 +87,9 @@ pub fn effective_config(args: &LocateArgs) -> anyhow::Result<Config> {
                 anyhow::bail!("--detector onnx needs --model FILE (or a config whose [detector] is onnx)");
             }
         }
-        (Some("mask_file"), _) => config.detector = DetectorConfig::MaskFile(MaskFileConfig { path: None }),
+        (Some("mask_file"), _) => {
+            config.detector = DetectorConfig::MaskFile(MaskFileConfig { label_path: None })
+        }
         (Some("model_free"), _) => {
             if !matches!(config.detector, DetectorConfig::ModelFree(_)) {
                 config.detector = DetectorConfig::ModelFree(Default::default());
