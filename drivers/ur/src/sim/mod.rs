@@ -390,7 +390,6 @@ impl SimController {
             log: Mutex::new(std::collections::VecDeque::new()),
         });
         let tasks = vec![
-            tokio::spawn(tick_loop(shared.clone())),
             tokio::spawn(rtde_server::serve(shared.clone(), rtde)),
             tokio::spawn(dashboard_server::serve(shared.clone(), dashboard)),
             tokio::spawn(script_server::serve(
@@ -409,6 +408,14 @@ impl SimController {
                 script_server::Port::Realtime,
             )),
         ];
+        let ticker = shared.clone();
+        std::thread::Builder::new()
+            .name("ursim-tick".into())
+            .spawn(move || tick_loop(ticker))
+            .map_err(|source| UrError::Io {
+                peer: "the controller tick thread".into(),
+                source,
+            })?;
         tracing::info!(?addresses, "pickcell-ursim listening");
         Ok(Self {
             shared,
@@ -542,20 +549,31 @@ impl Drop for SimController {
     }
 }
 
-async fn tick_loop(shared: Arc<Shared>) {
+/// The controller's cycle, on its own OS thread so that it keeps time however busy the
+/// tokio workers are: it sleeps to absolute deadlines, and a tick it could not run in time is
+/// skipped, not caught up in a burst (controller time then runs slow on a starved machine, but
+/// the program never sees a burst of cycles without the inputs that arrived meanwhile, which
+/// would trip a heartbeat watchdog unfairly).
+fn tick_loop(shared: Arc<Shared>) {
     let period = Duration::from_secs_f64(1.0 / shared.config.rate_hz());
-    let mut interval = tokio::time::interval(period);
-    // A late tick is skipped, not caught up in a burst: controller time then runs slow on a
-    // starved machine, but the program never sees a burst of cycles without the inputs that
-    // arrived meanwhile (which would trip a heartbeat watchdog unfairly).
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let started = Instant::now();
-    let mut shutdown = shared.shutdown.subscribe();
+    let mut deadline = started + period;
+    let shutdown = shared.shutdown.subscribe();
     let mut faults = shared.config.faults.clone();
     loop {
-        tokio::select! {
-            _ = interval.tick() => {}
-            _ = shutdown.changed() => return,
+        let now = Instant::now();
+        if now < deadline {
+            std::thread::sleep(deadline - now);
+        }
+        if *shutdown.borrow() {
+            return;
+        }
+        // Next deadline: one period on, or the next period boundary if we are already past it.
+        deadline += period;
+        let now = Instant::now();
+        if now > deadline {
+            let behind = (now - deadline).as_secs_f64() / period.as_secs_f64();
+            deadline += period.mul_f64(behind.ceil());
         }
         let snapshot = {
             let mut state = shared.state();
