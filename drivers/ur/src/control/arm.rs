@@ -138,8 +138,8 @@ pub struct RtdeArm {
     last_linear: std::sync::atomic::AtomicBool,
 }
 
-fn command_values(map: &RegisterMap, regs: &Regs) -> Vec<Value> {
-    let _ = map;
+/// The command recipe's values: the int registers, then the doubles (see `RegisterMap::input_recipe`).
+fn command_values(regs: &Regs) -> Vec<Value> {
     let mut v = vec![
         Value::Int32(regs.heartbeat),
         Value::Int32(regs.seq),
@@ -188,7 +188,7 @@ impl RtdeArm {
             heartbeat: 1,
             ..Regs::default()
         };
-        client.send_inputs(0, command_values(&cfg.registers, &regs))?;
+        client.send_inputs(0, command_values(&regs))?;
         let (requests, rx) = mpsc::channel(256);
         let me_client = client.clone();
         let commander = Commander {
@@ -580,10 +580,7 @@ impl Commander {
     }
 
     fn send(&self) {
-        if let Err(e) = self
-            .client
-            .send_inputs(0, command_values(&self.cfg.registers, &self.regs))
-        {
+        if let Err(e) = self.client.send_inputs(0, command_values(&self.regs)) {
             tracing::warn!(error = %e, "could not queue the command registers");
         }
     }
