@@ -517,3 +517,42 @@ async fn stop_after_a_linear_move_is_a_stopl() {
     // 0.1 m/s braked at 1 m/s² travels 5 mm more: well short of the 0.3 m target.
     assert!(z > target[2] + 0.1, "stopped at z {z}, target {}", target[2]);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_stream_makes_state_and_motions_errors() {
+    let sim = running_sim().await;
+    let arm = arm(&sim).await;
+    assert!(arm.state().is_ok());
+    sim.stall_stream(Duration::from_millis(800));
+    assert!(
+        eventually(Duration::from_millis(600), || matches!(
+            arm.state(),
+            Err(ArmError::Stale { .. } | ArmError::Disconnected { .. })
+        ))
+        .await,
+        "{:?}",
+        arm.state()
+    );
+    let q = sim.state().q;
+    assert!(
+        arm.move_j([0.3, -1.571, 1.571, -1.571, -1.571, 0.0], joint_params())
+            .is_err(),
+        "refused while stale"
+    );
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    assert_eq!(sim.state().q, q, "nothing moved");
+    // The stream comes back (the watchdog may have stopped the program meanwhile: restart it).
+    assert!(
+        eventually(Duration::from_secs(3), || arm.state().is_ok()).await,
+        "state again"
+    );
+    if sim.state().runtime != Runtime::Playing {
+        arm.start_program().await.expect("restart");
+    }
+    let done = arm
+        .move_j(HOME, joint_params())
+        .expect("accepted")
+        .wait_timeout(Duration::from_secs(3))
+        .await;
+    assert!(done.is_ok(), "{done:?}");
+}
