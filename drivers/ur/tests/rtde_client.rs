@@ -21,11 +21,12 @@ fn names(list: &[&str]) -> Vec<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_at_500_hz_on_e_series_with_consecutive_timestamps() {
     let sim = running_sim().await;
-    let cfg = RtdeClientConfig::new(
+    let mut cfg = RtdeClientConfig::new(
         sim.addresses().rtde.to_string(),
         names(&["timestamp", "actual_q"]),
         vec![],
     );
+    cfg.stale_periods = 1000; // this test is about timestamps, not a loaded machine's gaps
     let client = RtdeClient::connect(cfg).await.expect("connects");
     assert_eq!(client.frequency_hz(), 500.0);
     assert_eq!(

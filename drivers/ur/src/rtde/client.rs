@@ -41,8 +41,8 @@ pub struct RtdeClientConfig {
 }
 
 impl RtdeClientConfig {
-    /// A configuration with the usual limits (1 s connect and reply, stale after 10 periods,
-    /// backoff 50 ms doubling to 2 s).
+    /// A configuration with the usual limits (1 s connect and reply, stale after 100 periods,
+    /// i.e. 0.2 s at 500 Hz, backoff 50 ms doubling to 2 s).
     pub fn new(addr: impl Into<String>, outputs: Vec<String>, inputs: Vec<Vec<String>>) -> Self {
         Self {
             addr: addr.into(),
@@ -51,7 +51,7 @@ impl RtdeClientConfig {
             inputs,
             connect_timeout: Duration::from_secs(1),
             reply_timeout: Duration::from_secs(1),
-            stale_periods: 10,
+            stale_periods: 100,
             backoff_initial: Duration::from_millis(50),
             backoff_max: Duration::from_secs(2),
         }
