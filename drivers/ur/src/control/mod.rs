@@ -102,4 +102,88 @@ mod tests {
         assert_eq!(parse_script(&text), Some(params));
         assert_eq!(parse_script("def other():\n  sync()\nend\n"), None);
     }
+
+    #[test]
+    fn every_block_of_the_script_is_closed_at_its_own_indentation() {
+        let mut open: Vec<(usize, String)> = Vec::new();
+        for (n, line) in SCRIPT_TEMPLATE.lines().enumerate() {
+            let text = line.trim_start();
+            let indent = line.len() - text.len();
+            if text.starts_with('#') || text.is_empty() {
+                continue;
+            }
+            let opener = ["def ", "thread ", "if ", "while "]
+                .iter()
+                .any(|k| text.starts_with(k))
+                && text.ends_with(':');
+            if opener {
+                open.push((indent, text.to_string()));
+            } else if text == "end" {
+                let (at, what) = open
+                    .pop()
+                    .unwrap_or_else(|| panic!("line {}: 'end' closes nothing", n + 1));
+                assert_eq!(
+                    at,
+                    indent,
+                    "line {}: 'end' of '{what}' at another indentation",
+                    n + 1
+                );
+            } else if text.starts_with("elif ") || text == "else:" {
+                let (at, what) = open.last().cloned().unwrap_or_default();
+                assert!(
+                    what.starts_with("if ") && at == indent,
+                    "line {}: '{text}' outside its if",
+                    n + 1
+                );
+            }
+        }
+        assert!(open.is_empty(), "unclosed: {open:?}");
+    }
+
+    #[test]
+    fn the_script_uses_the_register_map_and_command_codes_of_this_crate() {
+        use registers::*;
+        let script = SCRIPT_TEMPLATE;
+        for needle in [
+            format!("hb = in_int({IN_HEARTBEAT})"),
+            format!("seq = in_int({IN_SEQ})"),
+            format!("cmd = in_int({IN_CMD})"),
+            format!("set_standard_digital_out(in_int({IN_ARG0}), in_int({IN_ARG1}) != 0)"),
+            format!("move_v = in_double({IN_SPEED})"),
+            format!("move_a = in_double({IN_ACCEL})"),
+            format!("move_r = in_double({IN_BLEND})"),
+            format!("out_int({OUT_ACK}, seq)"),
+            format!("out_int({OUT_DONE}, move_seq)"),
+            format!("out_int({OUT_STATUS}, STATUS_WATCHDOG)"),
+            format!("out_int({OUT_LOOPS}, loops)"),
+        ] {
+            assert!(script.contains(&needle), "the script lacks '{needle}'");
+        }
+        for (name, cmd) in [
+            ("CMD_MOVEJ", Command::MoveJ),
+            ("CMD_MOVEL", Command::MoveL),
+            ("CMD_STOPJ", Command::StopJ),
+            ("CMD_STOPL", Command::StopL),
+            ("CMD_SET_DO", Command::SetDigitalOut),
+            ("CMD_SET_TOOL_DO", Command::SetToolDigitalOut),
+            ("CMD_SET_TCP", Command::SetTcp),
+            ("CMD_SET_PAYLOAD", Command::SetPayload),
+        ] {
+            assert!(
+                script.contains(&format!("global {name} = {}\n", cmd as i32)),
+                "{name}"
+            );
+        }
+        for (name, status) in [
+            ("STATUS_IDLE", Status::Idle),
+            ("STATUS_MOVING", Status::Moving),
+            ("STATUS_WATCHDOG", Status::WatchdogTripped),
+            ("STATUS_REJECTED", Status::Rejected),
+        ] {
+            assert!(
+                script.contains(&format!("global {name} = {}\n", status as i32)),
+                "{name}"
+            );
+        }
+    }
 }
