@@ -26,6 +26,9 @@ use pickcell_ur::rtde::{RtdeClient, RtdeClientConfig};
 /// Where the robot is, and what to do.
 #[derive(Debug, Args)]
 pub struct RobotArgs {
+    /// Cell config whose `[safety]` limits every motion passes (default: the embedded one).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
     /// Controller address.
     #[arg(long)]
     pub host: String,
@@ -220,11 +223,24 @@ async fn status(c: &RobotConfig, json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn motion(c: &RobotConfig, linear: bool, target: &[f64], params: MotionParams) -> anyhow::Result<()> {
+async fn motion(
+    c: &RobotConfig,
+    safety: &pickcell_ur::safety::SafetyConfig,
+    linear: bool,
+    target: &[f64],
+    params: MotionParams,
+) -> anyhow::Result<()> {
     let target: [f64; 6] = target.try_into().context("six values expected")?;
+    let kinematics = pickcell_ur::kinematics::UrKinematics::new(
+        c.dh().with_context(|| format!("unknown arm model {}", c.model))?,
+    )?;
     let arm = RtdeArm::connect(c.arm_config())
         .await
         .context("starting the control program")?;
+    // Every motion passes the safety stack: state guard (fresh, RUNNING, NORMAL, latched
+    // after a stop), speed caps, joint limits, workspace box.
+    let clock = std::sync::Arc::new(arm.state_clock());
+    let arm = safety.wrap(arm, kinematics, clock)?;
     let handle = if linear {
         arm.move_l(target, params)?
     } else {
@@ -245,6 +261,12 @@ async fn motion(c: &RobotConfig, linear: bool, target: &[f64], params: MotionPar
 /// Runs a `pickcell robot` command.
 pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
     let c = args.config()?;
+    // A bad config stops here, before anything connects or moves.
+    let cell = match &args.config {
+        Some(path) => crate::config::Config::load(path)?,
+        None => crate::config::Config::embedded_default()?,
+    };
+    let safety = cell.safety;
     match args.command {
         RobotCommand::Status { json } => status(&c, json).await,
         RobotCommand::PowerOn {
@@ -274,6 +296,7 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
         RobotCommand::MoveJ { q, speed, accel } => {
             motion(
                 &c,
+                &safety,
                 false,
                 &q,
                 MotionParams {
@@ -287,6 +310,7 @@ pub async fn run(args: RobotArgs) -> anyhow::Result<()> {
         RobotCommand::MoveL { pose, speed, accel } => {
             motion(
                 &c,
+                &safety,
                 true,
                 &pose,
                 MotionParams {

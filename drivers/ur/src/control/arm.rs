@@ -161,6 +161,13 @@ struct Regs {
 }
 
 impl RtdeArm {
+    /// The clock this arm stamps [`RobotState::received_at`] with: give it to
+    /// [`crate::safety::StateGuard`] (through [`crate::safety::SafetyConfig::wrap`]) so that the
+    /// age of a state is measured on the same clock.
+    pub fn state_clock(&self) -> crate::safety::MonotonicClock {
+        crate::safety::MonotonicClock::starting_at(self.epoch)
+    }
+
     /// Connects RTDE, sends the control program over the script port and waits until it runs.
     /// Errors when the robot is not RUNNING with safety NORMAL (power on and release the
     /// brakes first, e.g. with the dashboard), or the program does not start in time.
