@@ -113,6 +113,23 @@ pub enum Rejection {
     },
 }
 
+impl Rejection {
+    /// A few words for a picture's label (the [`Display`](std::fmt::Display) text is longer).
+    pub fn short(&self) -> String {
+        match self {
+            Self::TooWide {
+                width_m,
+                max_opening_m,
+            } => {
+                format!("too wide {:.0}>{:.0} mm", width_m * 1e3, max_opening_m * 1e3)
+            }
+            Self::OutsideWorkspace { which, .. } => format!("{which} outside workspace"),
+            Self::TooFewPoints { points, min_points } => format!("{points}<{min_points} points"),
+            Self::Degenerate { .. } => "degenerate box".into(),
+        }
+    }
+}
+
 /// Converts a base-frame TCP pose into a UR pose vector (position, rotation vector).
 pub fn pose_vector(base_from_tcp: &Isometry3<f64>) -> [f64; 6] {
     let t = base_from_tcp.translation.vector;
@@ -363,11 +380,12 @@ mod tests {
             plan_top_down_grasp(&nan, 500, &cfg()),
             Err(Rejection::Degenerate { .. })
         ));
-        let text = Rejection::TooWide {
+        let too_wide = Rejection::TooWide {
             width_m: 0.09,
             max_opening_m: 0.085,
-        }
-        .to_string();
+        };
+        assert_eq!(too_wide.short(), "too wide 90>85 mm");
+        let text = too_wide.to_string();
         assert!(text.contains("0.090") && text.contains("0.085"), "{text}");
     }
 

@@ -204,7 +204,7 @@ pub fn overlay_items(
         .zip(detections)
         .map(|(inst, det)| {
             let mut item = OverlayItem::from_detection(inst.id, det);
-            item.rejection = inst.rejection.as_ref().map(|r| r.to_string());
+            item.rejection = inst.rejection.as_ref().map(|r| r.short());
             item.obb_corners_in_camera = inst.obb_in_camera.as_ref().map(|b| b.corners());
             item.grasp = inst.grasp.as_ref().map(|g| {
                 let origin =
