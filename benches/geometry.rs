@@ -20,9 +20,10 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pickcell::geometry::{
-    DbscanParams, Eps, LocalizeParams, OrganizedCloud, RansacParams, dbscan_organized, localize_frame,
-    segment_plane, voxel_down_sample,
+    DbscanParams, Eps, LocalizeParams, Obb, OrganizedCloud, Point3, RansacParams, dbscan_organized,
+    localize_frame, segment_plane, voxel_down_sample,
 };
+use rayon::prelude::*;
 
 const LEAF_M: f32 = 0.005;
 const PLANE: RansacParams = RansacParams {
@@ -106,6 +107,42 @@ fn tote(c: &mut Criterion) {
         ..LocalizeParams::default()
     };
     let mut g = c.benchmark_group("tote");
+    // Stages of the fixed-ε frame, over all 8 masks in parallel like `localize_instances`.
+    let cloud = OrganizedCloud::from_depth(&scene.depth, &scene.intrinsics).expect("valid scene");
+    let sels: Vec<_> = refs
+        .iter()
+        .map(|m| cloud.select_mask(m).expect("mask fits"))
+        .collect();
+    let kept: Vec<Vec<Point3<f32>>> = sels
+        .iter()
+        .map(|s| {
+            let r = dbscan_organized(&cloud, s, &DbscanParams::SEED).expect("valid parameters");
+            r.largest_cluster()
+                .map(|c| r.members(c).map(|k| cloud.points()[s.indices[k] as usize]).collect())
+                .unwrap_or_default()
+        })
+        .collect();
+    g.bench_function("stage_select_8", |b| {
+        b.iter(|| {
+            refs.par_iter()
+                .map(|m| cloud.select_mask(black_box(m)).map(|s| s.len()))
+                .collect::<Vec<_>>()
+        })
+    });
+    g.bench_function("stage_dbscan_8", |b| {
+        b.iter(|| {
+            sels.par_iter()
+                .map(|s| dbscan_organized(&cloud, black_box(s), &DbscanParams::SEED).map(|r| r.labels.len()))
+                .collect::<Vec<_>>()
+        })
+    });
+    g.bench_function("stage_min_box_8", |b| {
+        b.iter(|| {
+            kept.par_iter()
+                .map(|k| Obb::min_volume(black_box(k)))
+                .collect::<Vec<_>>()
+        })
+    });
     g.bench_function("seed1_frame_fixed_eps", |b| {
         b.iter(|| localize_frame(black_box(&scene.depth), &scene.intrinsics, &refs, &seed))
     });
