@@ -118,7 +118,11 @@ fn tote(c: &mut Criterion) {
         .map(|s| {
             let r = dbscan_organized(&cloud, s, &DbscanParams::SEED).expect("valid parameters");
             r.largest_cluster()
-                .map(|c| r.members(c).map(|k| cloud.points()[s.indices[k] as usize]).collect())
+                .map(|c| {
+                    r.members(c)
+                        .map(|k| cloud.points()[s.indices[k] as usize])
+                        .collect()
+                })
                 .unwrap_or_default()
         })
         .collect();

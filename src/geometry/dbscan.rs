@@ -34,18 +34,29 @@
 //! which covers the f32 rounding of the deprojected points and of the distance test (a few ulps,
 //! below `1e-6` relative) so that the real-number argument above holds for the f32 test.
 //!
-//! Memory is bounded by the selection's bounding rectangle (a few arrays of it) and the
-//! selection itself: no neighbour lists are stored. Both passes run in parallel (rayon):
-//! 1. core flags: each point counts its neighbours, centre row first, and stops at μ;
-//! 2. clusters: each core point unites with the core neighbours in the forward half of its window
-//!    (each core pair is met once, from its lower index) in a lock-free union-find whose roots
-//!    are always the lowest index of their set; each non-core point looks for its nearest core
-//!    neighbour over its whole window.
+//! # The stencil
+//! Rather than scanning each point's own window, the search tests pixel pairs by **offset**: let
+//! `cu, cv` be the largest window half-sizes over the selection (capped at 8 pixels). Every
+//! offset `(du, dv)` of the forward half of the `(2 cu + 1) x (2 cv + 1)` box (after the centre in
+//! row-major order) is swept over each row at once, `a` pixel against `a + (du, dv)`, as one
+//! contiguous run of coordinates (structure of arrays, NaN where nothing is selected, so no test
+//! passes there), clipped to the columns where both rows have selected pixels. Each pair at a
+//! box offset is thus tested exactly once, whatever the windows; a pair within ε further apart
+//! lies in both points' windows (the bound above), so both are "wide" (window beyond the box) and
+//! each wide point tests the part of its own window outside the box on its own. The distance
+//! test is the exact f32 expression of the definitions, so the sweeps can vectorise without
+//! changing any result; they are compiled twice, for the baseline and for AVX2 (chosen at run
+//! time; no FMA, which would change the rounding).
+//! 1. counts: each run adds its hits to both pixels of the pair (two arrays, so the run's two
+//!    sides never alias); a point is core when `1 +` its count reaches μ;
+//! 2. clusters: the same sweep, clipped to columns where either side can be core, marks pairs of
+//!    core neighbours, which are united in a union-find whose roots are the lowest index of their
+//!    set, and keeps for each non-core pixel its nearest core partner on each side of the offset
+//!    (smallest squared distance, then lowest index); the two sides are merged at the end.
 //!
-//! The result depends neither on the thread count nor on the order of work.
-//! Rows are read in fixed-width runs over a NaN-padded copy of the selection, so the loops
-//! vectorise; pixels of a run beyond the window are tested too, which the bound above makes
-//! harmless (none of them can pass).
+//! Memory is a few arrays over the selection's bounding rectangle: no neighbour lists. One call
+//! runs on one thread ([`localize`](super::localize) runs the masks of a frame in parallel); the
+//! result does not depend on the order of work.
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
@@ -255,6 +266,43 @@ impl MinRootSets {
     }
 }
 
+/// Sequential union-find over buffer indices whose root is always the lowest index of its set
+/// (a union links the higher root under the lower one), with path halving.
+struct MinRootForest(Vec<u32>);
+
+impl MinRootForest {
+    fn new(n: usize) -> Self {
+        Self((0..n as u32).collect())
+    }
+
+    #[inline(always)]
+    fn find(&mut self, mut i: u32) -> u32 {
+        loop {
+            let p = self.0[i as usize];
+            if p == i {
+                return i;
+            }
+            let g = self.0[p as usize];
+            self.0[i as usize] = g;
+            i = g;
+        }
+    }
+
+    #[inline(always)]
+    fn union(&mut self, a: u32, b: u32) {
+        // Most pairs met are already in one set, often with the same parent.
+        if self.0[a as usize] == self.0[b as usize] {
+            return;
+        }
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra < rb {
+            self.0[rb as usize] = ra;
+        } else if rb < ra {
+            self.0[ra as usize] = rb;
+        }
+    }
+}
+
 /// Nearest-core candidates of the non-core points: `(squared distance bits << 32) | core index`,
 /// kept by atomic minimum (the organized search offers once per point, the brute force once per
 /// pair). Squared distances are finite and non-negative, so their bit patterns
@@ -376,11 +424,9 @@ fn radius_from_factors(fu: f64, fv: f64, z: f32, reach_m: f64) -> Option<(u32, u
         return None;
     }
     let t = r / (z - r);
-    // Past u32 the window covers any image anyway.
-    Some((
-        (fu * t).floor().min(f64::from(u32::MAX)) as u32,
-        (fv * t).floor().min(f64::from(u32::MAX)) as u32,
-    ))
+    // `t > 0`, so the cast truncates to the floor; it saturates past u32, where the window covers
+    // any image anyway.
+    Some(((fu * t) as u32, (fv * t) as u32))
 }
 
 /// The pair radius as a monomorphised kernel (so the inner loops vectorise); each computes exactly
@@ -416,27 +462,42 @@ impl PairEps for AdaptiveEps {
     }
 }
 
-/// The selection laid out on its bounding rectangle: coordinates (NaN where not selected, so no
-/// distance test passes there), core flags and the selection index of each pixel.
-struct Patch {
+/// Largest stencil half-size (columns or rows): a point whose window is wider is searched on its
+/// own beyond the stencil (see [`Grid`]).
+const CAP: usize = 8;
+
+/// The selection laid out on its bounding rectangle (`w` x `h`, row-major, so buffer order is
+/// selection order): coordinates (NaN where not selected, so no distance test passes there), the
+/// selection index of each pixel, each row's span of selected columns, and the stencil.
+///
+/// The stencil is the forward half of a `(2 cu + 1) x (2 cv + 1)` pixel box (offsets after the
+/// centre in row-major order), with `cu, cv` the largest window half-sizes of the points, capped at
+/// [`CAP`]. Every pair of points at a stencil offset is tested once, whatever their windows.
+/// A pair at an offset outside the box lies inside both windows only if both are wider than the
+/// box: such "wide" points are searched on their own over the part of their window outside the box.
+struct Grid {
     w: usize,
     h: usize,
-    /// Row stride: `w + RUN`, so that a run of `RUN` pixels starting inside a row never leaves
-    /// the buffer; the padding is NaN and never passes a distance test.
-    stride: usize,
+    cu: usize,
+    cv: usize,
     xs: Vec<f32>,
     ys: Vec<f32>,
     zs: Vec<f32>,
+    /// Selection index of each pixel, `u32::MAX` where none.
     index: Vec<u32>,
-    /// Local pixel `(column, row)` of each selected point.
-    at: Vec<(u32, u32)>,
-    /// [`axis_factor`] of each local column and row.
-    col_factor: Vec<f64>,
-    row_factor: Vec<f64>,
+    /// Buffer index of each selected point.
+    at: Vec<u32>,
+    /// Per row, the selected columns lie in `lo..hi` (`lo >= hi`: none).
+    spans: Vec<(usize, usize)>,
+    /// Stencil offsets `(column offset, row offset)`, row offset increasing.
+    offsets: Vec<(isize, usize)>,
+    /// Wide points: buffer index and window `[c0, c1, r0, r1]`.
+    wide: Vec<(usize, [usize; 4])>,
 }
 
-impl Patch {
-    fn new(cloud: &OrganizedCloud, sel: &Selection) -> Self {
+impl Grid {
+    #[inline(always)]
+    fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps) -> Self {
         let width = cloud.width();
         let k = cloud.intrinsics();
         let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
@@ -447,307 +508,361 @@ impl Patch {
             y0 = y0.min(v);
             y1 = y1.max(v);
         }
-        if sel.indices.is_empty() {
-            (x0, y0, x1, y1) = (0, 0, 0, 0);
-        }
         let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
-        let stride = w + RUN;
-        let mut patch = Self {
+        let col_factor: Vec<f64> = (x0..=x1).map(|u| axis_factor(k.fx, k.cx, u)).collect();
+        let row_factor: Vec<f64> = (y0..=y1).map(|v| axis_factor(k.fy, k.cy, v)).collect();
+        let mut g = Self {
             w,
             h,
-            stride,
-            xs: vec![f32::NAN; stride * h],
-            ys: vec![f32::NAN; stride * h],
-            zs: vec![f32::NAN; stride * h],
-            index: vec![u32::MAX; stride * h],
+            cu: 0,
+            cv: 0,
+            xs: vec![f32::NAN; w * h],
+            ys: vec![f32::NAN; w * h],
+            zs: vec![f32::NAN; w * h],
+            index: vec![u32::MAX; w * h],
             at: Vec::with_capacity(sel.len()),
-            col_factor: (x0..x0 + w as u32).map(|u| axis_factor(k.fx, k.cx, u)).collect(),
-            row_factor: (y0..y0 + h as u32).map(|v| axis_factor(k.fy, k.cy, v)).collect(),
+            spans: vec![(usize::MAX, 0); h],
+            offsets: Vec::new(),
+            wide: Vec::new(),
         };
         let pts = cloud.points();
-        for (k, &i) in sel.indices.iter().enumerate() {
-            let (lu, lv) = (i % width - x0, i / width - y0);
-            let l = lu as usize + lv as usize * stride;
+        let mut radii = Vec::with_capacity(sel.len());
+        for (s, &i) in sel.indices.iter().enumerate() {
+            let (c, r) = ((i % width - x0) as usize, (i / width - y0) as usize);
+            let l = c + r * w;
             let p = pts[i as usize];
-            patch.xs[l] = p.x;
-            patch.ys[l] = p.y;
-            patch.zs[l] = p.z;
-            patch.index[l] = k as u32;
-            patch.at.push((lu, lv));
+            (g.xs[l], g.ys[l], g.zs[l]) = (p.x, p.y, p.z);
+            g.index[l] = s as u32;
+            g.at.push(l as u32);
+            let span = &mut g.spans[r];
+            *span = (span.0.min(c), span.1.max(c + 1));
+            let radius = radius_from_factors(col_factor[c], row_factor[r], p.z, eps.reach(p.z));
+            if let Some((ru, rv)) = radius {
+                g.cu = g.cu.max(ru as usize);
+                g.cv = g.cv.max(rv as usize);
+            }
+            radii.push(radius);
         }
-        patch
+        // Offsets past the rectangle never meet a pair.
+        g.cu = g.cu.min(CAP).min(w - 1);
+        g.cv = g.cv.min(CAP).min(h - 1);
+        for (&l, radius) in g.at.iter().zip(&radii) {
+            let (c, r) = (l as usize % w, l as usize / w);
+            let win = match *radius {
+                Some((ru, rv)) if ru as usize <= g.cu && rv as usize <= g.cv => continue,
+                Some((ru, rv)) => [
+                    c.saturating_sub(ru as usize),
+                    c.saturating_add(ru as usize).min(w - 1),
+                    r.saturating_sub(rv as usize),
+                    r.saturating_add(rv as usize).min(h - 1),
+                ],
+                None => [0, w - 1, 0, h - 1],
+            };
+            g.wide.push((l as usize, win));
+        }
+        let (cu, cv) = (g.cu as isize, g.cv);
+        g.offsets = (1..=cu)
+            .map(|du| (du, 0))
+            .chain((1..=cv).flat_map(|dv| (-cu..=cu).map(move |du| (du, dv))))
+            .collect();
+        g
     }
 
-    /// Coordinates of selected point `k` and its local pixel index.
+    /// For row `r` and stencil offset `(du, dv)`: the buffer index of the first `a` pixel, the
+    /// buffer offset to its partner `b = a + delta`, and the run length, clipped to the columns
+    /// where both rows have selected pixels; `None` when there are none.
     #[inline(always)]
-    fn point(&self, k: usize) -> ((f32, f32, f32), usize) {
-        let (lu, lv) = self.at[k];
-        let l = lu as usize + lv as usize * self.stride;
-        ((self.xs[l], self.ys[l], self.zs[l]), l)
-    }
-
-    /// Columns `c0..=c1` and rows `r0..=r1` of the window of selected point `k`, clipped to the
-    /// patch, as `[c0, c1, r0, r1]`.
-    fn window(&self, eps: &Eps, k: usize) -> [usize; 4] {
-        let (lu, lv) = self.at[k];
-        let z = self.point(k).0.2;
-        let (fu, fv) = (self.col_factor[lu as usize], self.row_factor[lv as usize]);
-        match radius_from_factors(fu, fv, z, eps.reach(z)) {
-            Some((ru, rv)) => [
-                (lu as usize).saturating_sub(ru as usize),
-                (lu as usize).saturating_add(ru as usize).min(self.w - 1),
-                (lv as usize).saturating_sub(rv as usize),
-                (lv as usize).saturating_add(rv as usize).min(self.h - 1),
-            ],
-            None => [0, self.w - 1, 0, self.h - 1],
+    fn run(&self, r: usize, (du, dv): (isize, usize)) -> Option<(usize, usize, usize)> {
+        if r + dv >= self.h {
+            return None;
         }
+        let ((lo, hi), (lo2, hi2)) = (self.spans[r], self.spans[r + dv]);
+        let start = (lo as isize).max(lo2 as isize - du);
+        let end = (hi as isize).min(hi2 as isize - du);
+        if start >= end {
+            return None;
+        }
+        let a = r * self.w + start as usize;
+        let delta = (dv * self.w) as isize + du;
+        Some((a, delta as usize, (end - start) as usize))
     }
 
-    /// Hits of `p` (bit `i`: pixel `s + i`) among the `N <= RUN` pixels from local index `s`, which
-    /// must start inside a row. Pixels past the window are tested too: by the window bound none
-    /// of them can pass, so reading whole runs changes nothing and lets the loop vectorise.
+    /// The pixels of a wide point's window outside the stencil box, as buffer indices.
+    fn far_window(&self, l: usize, win: [usize; 4]) -> impl Iterator<Item = usize> + '_ {
+        let (c, r) = (l % self.w, l / self.w);
+        let [c0, c1, r0, r1] = win;
+        (r0..=r1).flat_map(move |row| {
+            (c0..=c1)
+                .filter(move |&col| col.abs_diff(c) > self.cu || row.abs_diff(r) > self.cv)
+                .map(move |col| row * self.w + col)
+        })
+    }
+
     #[inline(always)]
-    fn run_hits<const N: usize, E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize) -> u32 {
-        let (xs, ys, zs) = (&self.xs[s..s + N], &self.ys[s..s + N], &self.zs[s..s + N]);
-        let mut bits = 0u32;
-        for i in 0..N {
-            let (dx, dy, dz) = (p.0 - xs[i], p.1 - ys[i], p.2 - zs[i]);
-            let d2 = dx * dx + dy * dy + dz * dz;
-            bits |= u32::from(d2 <= eps.eps2(p.2, zs[i])) << i;
-        }
-        bits
-    }
-
-    /// Hits among the pixels from local index `s` that are still in the window (`left` of
-    /// them), with the shortest run that covers them, at most `RUN`.
-    #[inline(always)]
-    fn hits<E: PairEps>(&self, eps: E, p: (f32, f32, f32), s: usize, left: usize) -> u32 {
-        if left <= SHORT_RUN {
-            self.run_hits::<SHORT_RUN, E>(eps, p, s)
-        } else if left <= MID_RUN {
-            self.run_hits::<MID_RUN, E>(eps, p, s)
-        } else {
-            self.run_hits::<RUN, E>(eps, p, s)
-        }
-    }
-
-    /// Number of neighbours of `p` among local columns `c0..=c1` of `row`.
-    #[inline(always)]
-    fn count_row<E: PairEps>(&self, eps: E, p: (f32, f32, f32), row: usize, c0: usize, c1: usize) -> usize {
-        let mut n = 0;
-        let mut col = c0;
-        while col <= c1 {
-            n += self
-                .hits(eps, p, row * self.stride + col, c1 + 1 - col)
-                .count_ones() as usize;
-            col += RUN;
-        }
-        n
+    fn d2(&self, a: usize, b: usize) -> f32 {
+        let (dx, dy, dz) = (
+            self.xs[a] - self.xs[b],
+            self.ys[a] - self.ys[b],
+            self.zs[a] - self.zs[b],
+        );
+        dx * dx + dy * dy + dz * dz
     }
 }
 
-/// Pixels tested together in the cluster pass before the hits are walked.
-const RUN: usize = 16;
-/// A shorter run for narrow windows (most windows at seed 1's ε are 7 pixels wide).
-const SHORT_RUN: usize = 8;
-/// A middle run for windows 9 to 12 pixels wide.
-const MID_RUN: usize = 12;
-
-/// Whether the window `[c0, c1, r0, r1]` is small enough for a [`NeighbourBits`] mask.
+/// Neighbour counts (without the point itself) of the pixels of a stencil run: `fa` gets the hits
+/// of the `a` pixels, `fb` those of their partners.
 #[inline(always)]
-fn fits_mask(w: &[usize; 4]) -> bool {
-    let (cols, rows) = (w[1] - w[0] + 1, w[3] - w[2] + 1);
-    cols <= SHORT_RUN.max(RUN) && cols * rows <= 128
+fn count_run<E: PairEps>(g: &Grid, eps: E, a: usize, b: usize, fa: &mut [u32], fb: &mut [u32]) {
+    let n = fa.len();
+    let (ax, ay, az) = (&g.xs[a..a + n], &g.ys[a..a + n], &g.zs[a..a + n]);
+    let (bx, by, bz) = (&g.xs[b..b + n], &g.ys[b..b + n], &g.zs[b..b + n]);
+    let fb = &mut fb[..n];
+    for i in 0..n {
+        let (dx, dy, dz) = (ax[i] - bx[i], ay[i] - by[i], az[i] - bz[i]);
+        let d2 = dx * dx + dy * dy + dz * dz;
+        let hit = u32::from(d2 <= eps.eps2(az[i], bz[i]));
+        fa[i] += hit;
+        fb[i] += hit;
+    }
 }
 
-/// The neighbours of a non-core point as bits of its window (`bit = row offset · columns +
-/// column offset`), kept from the core pass so that the cluster pass need not test distances
-/// again. Meaningful only for non-core points whose window [`fits_mask`].
-type NeighbourBits = u128;
+/// Nearest-core candidates `(squared distance, buffer index)` of one side of a stencil run.
+struct Best<'a> {
+    d2: &'a mut [f32],
+    at: &'a mut [u32],
+}
 
-fn core_flags<E: PairEps>(
-    patch: &Patch,
-    windows: &[[u32; 4]],
+/// Links and border candidates of a stencil run: `links[i]` is set when both pixels are core
+/// neighbours; a non-core pixel whose partner is a core neighbour keeps the nearer candidate
+/// (ties to the lower buffer index).
+#[inline(always)]
+fn link_run<E: PairEps>(
+    g: &Grid,
+    eps: E,
+    core: &[u32],
+    (a, b): (usize, usize),
+    best_a: Best<'_>,
+    best_b: Best<'_>,
+    links: &mut [u8],
+) {
+    let n = links.len();
+    let (ax, ay, az) = (&g.xs[a..a + n], &g.ys[a..a + n], &g.zs[a..a + n]);
+    let (bx, by, bz) = (&g.xs[b..b + n], &g.ys[b..b + n], &g.zs[b..b + n]);
+    let (ca, cb) = (&core[a..a + n], &core[b..b + n]);
+    let (ad, aj) = (&mut best_a.d2[..n], &mut best_a.at[..n]);
+    let (bd, bj) = (&mut best_b.d2[..n], &mut best_b.at[..n]);
+    for i in 0..n {
+        let (dx, dy, dz) = (ax[i] - bx[i], ay[i] - by[i], az[i] - bz[i]);
+        let d2 = dx * dx + dy * dy + dz * dz;
+        let hit = d2 <= eps.eps2(az[i], bz[i]);
+        let (ka, kb) = (ca[i] != 0, cb[i] != 0);
+        links[i] = u8::from(hit & ka & kb);
+        let (ja, jb) = ((b + i) as u32, (a + i) as u32);
+        let up_a = hit & kb & !ka & ((d2 < ad[i]) | ((d2 == ad[i]) & (ja < aj[i])));
+        ad[i] = if up_a { d2 } else { ad[i] };
+        aj[i] = if up_a { ja } else { aj[i] };
+        let up_b = hit & ka & !kb & ((d2 < bd[i]) | ((d2 == bd[i]) & (jb < bj[i])));
+        bd[i] = if up_b { d2 } else { bd[i] };
+        bj[i] = if up_b { jb } else { bj[i] };
+    }
+}
+
+/// Sets `d`, `j` to the candidate `(d2, at)` when it is nearer (ties to the lower index).
+#[inline(always)]
+fn offer(d: &mut f32, j: &mut u32, d2: f32, at: u32) {
+    if d2 < *d || (d2 == *d && at < *j) {
+        (*d, *j) = (d2, at);
+    }
+}
+
+/// The whole organized DBSCAN on a grid; `inline(always)` so that each entry point below compiles
+/// it for its own instruction set.
+#[inline(always)]
+fn run_grid<E: PairEps>(cloud: &OrganizedCloud, sel: &Selection, radius: &Eps, eps: E, mu: usize) -> Dbscan {
+    let g = &Grid::new(cloud, sel, radius);
+    let size = g.w * g.h;
+    // Pass 1: neighbour counts.
+    let (mut fwd, mut bwd) = (vec![0u32; size], vec![0u32; size]);
+    for r in 0..g.h {
+        for &off in &g.offsets {
+            if let Some((a, delta, n)) = g.run(r, off) {
+                let (fa, fb) = (&mut fwd[a..a + n], &mut bwd[a + delta..a + delta + n]);
+                count_run(g, eps, a, a + delta, fa, fb);
+            }
+        }
+    }
+    for &(l, win) in &g.wide {
+        let far = g
+            .far_window(l, win)
+            .filter(|&q| g.d2(l, q) <= eps.eps2(g.zs[l], g.zs[q]))
+            .count();
+        fwd[l] += far as u32;
+    }
+    let mut core = vec![0u32; size];
+    // Per row, the core columns lie in `lo..hi` (`lo >= hi`: none).
+    let mut core_spans = vec![(usize::MAX, 0); g.h];
+    for &l in &g.at {
+        let l = l as usize;
+        if 1 + fwd[l] as usize + bwd[l] as usize >= mu {
+            core[l] = 1;
+            let (c, span) = (l % g.w, &mut core_spans[l / g.w]);
+            *span = (span.0.min(c), span.1.max(c + 1));
+        }
+    }
+    drop((fwd, bwd));
+    // Pass 2: links between core neighbours, nearest core neighbour of the others.
+    let mut sets = MinRootForest::new(size);
+    let (mut ad, mut aj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
+    let (mut bd, mut bj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
+    let mut links = vec![0u8; g.w];
+    for r in 0..g.h {
+        for &off in &g.offsets {
+            let Some((a, delta, n)) = g.run(r, off) else {
+                continue;
+            };
+            // Only pairs with a core point matter: clip the run to the columns where the `a`
+            // pixel or its partner can be core.
+            let (du, dv) = off;
+            let span = |(lo, hi): (usize, usize), shift: isize| {
+                (lo < hi).then_some((lo as isize - shift, hi as isize - shift))
+            };
+            let hull = match (span(core_spans[r], 0), span(core_spans[r + dv], du)) {
+                (Some((l1, h1)), Some((l2, h2))) => (l1.min(l2), h1.max(h2)),
+                (Some(s), None) | (None, Some(s)) => s,
+                (None, None) => continue,
+            };
+            let c = (a % g.w) as isize;
+            let (from, to) = (hull.0.max(c), hull.1.min(c + n as isize));
+            if from >= to {
+                continue;
+            }
+            let (a, n) = (a + (from - c) as usize, (to - from) as usize);
+            {
+                let b = a + delta;
+                let best_a = Best {
+                    d2: &mut ad[a..a + n],
+                    at: &mut aj[a..a + n],
+                };
+                let best_b = Best {
+                    d2: &mut bd[b..b + n],
+                    at: &mut bj[b..b + n],
+                };
+                link_run(g, eps, &core, (a, b), best_a, best_b, &mut links[..n]);
+                // Eight link bytes (0 or 1) at a time: the multiply gathers their low bits into
+                // the top byte.
+                for (chunk, bytes) in links[..n].chunks(8).enumerate() {
+                    let mut w8 = [0u8; 8];
+                    w8[..bytes.len()].copy_from_slice(bytes);
+                    let mut bits = u64::from_le_bytes(w8).wrapping_mul(0x0102_0408_1020_4080) >> 56;
+                    while bits != 0 {
+                        let i = 8 * chunk + bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        sets.union((a + i) as u32, (b + i) as u32);
+                    }
+                }
+            }
+        }
+    }
+    for &(l, win) in &g.wide {
+        for q in g.far_window(l, win) {
+            if core[q] == 0 {
+                continue;
+            }
+            let d2 = g.d2(l, q);
+            if d2 <= eps.eps2(g.zs[l], g.zs[q]) {
+                if core[l] != 0 {
+                    sets.union(l as u32, q as u32);
+                } else {
+                    offer(&mut ad[l], &mut aj[l], d2, q as u32);
+                }
+            }
+        }
+    }
+    // Labels: roots are the lowest buffer index of their set, and buffer order is selection
+    // order, so meeting roots in order numbers clusters by their lowest core point.
+    let n = g.at.len();
+    let mut labels = vec![Dbscan::NOISE; n];
+    let mut is_core = vec![false; n];
+    let mut cluster_sizes = Vec::new();
+    for (k, &l) in g.at.iter().enumerate() {
+        if core[l as usize] != 0 {
+            is_core[k] = true;
+            let root = sets.find(l);
+            labels[k] = if root == l {
+                cluster_sizes.push(0);
+                (cluster_sizes.len() - 1) as u32
+            } else {
+                labels[g.index[root as usize] as usize]
+            };
+        }
+    }
+    for (k, &l) in g.at.iter().enumerate() {
+        let l = l as usize;
+        if core[l] == 0 {
+            let (mut d, mut j) = (ad[l], aj[l]);
+            offer(&mut d, &mut j, bd[l], bj[l]);
+            if j != u32::MAX {
+                labels[k] = labels[g.index[j as usize] as usize];
+            }
+        }
+        if labels[k] != Dbscan::NOISE {
+            cluster_sizes[labels[k] as usize] += 1;
+        }
+    }
+    Dbscan {
+        labels,
+        is_core,
+        cluster_sizes,
+    }
+}
+
+/// [`run_grid`] compiled for the baseline instruction set.
+fn run_grid_baseline<E: PairEps>(
+    cloud: &OrganizedCloud,
+    sel: &Selection,
+    radius: &Eps,
     eps: E,
     mu: usize,
-) -> (Vec<bool>, Vec<NeighbourBits>) {
-    // Centre row first, then outwards, stopping once μ is reached.
-    (0..patch.at.len())
-        .into_par_iter()
-        .with_min_len(256)
-        .map(|k| {
-            let win = windows[k].map(|x| x as usize);
-            let [c0, c1, r0, r1] = win;
-            let (p, _) = patch.point(k);
-            let lv = patch.at[k].1 as usize;
-            if fits_mask(&win) {
-                // One run per row; lanes past the window never hit (window bound).
-                let cols = c1 - c0 + 1;
-                let mut mask: NeighbourBits = 0;
-                let mut count = 0;
-                let mut row_bits = |row: usize| {
-                    let s = row * patch.stride + c0;
-                    let bits = patch.hits(eps, p, s, cols);
-                    // Lanes past the window never hit (window bound); masked anyway so that a row's
-                    // bits cannot spill into the next row's.
-                    let bits = bits & (u32::MAX >> (32 - cols));
-                    mask |= NeighbourBits::from(bits) << ((row - r0) * cols);
-                    bits.count_ones() as usize
-                };
-                count += row_bits(lv);
-                let mut d = 1;
-                while count < mu && (lv >= r0 + d || lv + d <= r1) {
-                    if lv >= r0 + d {
-                        count += row_bits(lv - d);
-                    }
-                    if lv + d <= r1 {
-                        count += row_bits(lv + d);
-                    }
-                    d += 1;
-                }
-                (count >= mu, mask)
-            } else {
-                let run = |row: usize| patch.count_row(eps, p, row, c0, c1);
-                let mut count = run(lv);
-                let mut d = 1;
-                while count < mu && (lv >= r0 + d || lv + d <= r1) {
-                    if lv >= r0 + d {
-                        count += run(lv - d);
-                    }
-                    if lv + d <= r1 {
-                        count += run(lv + d);
-                    }
-                    d += 1;
-                }
-                (count >= mu, 0)
-            }
-        })
-        .unzip()
+) -> Dbscan {
+    run_grid(cloud, sel, radius, eps, mu)
 }
 
-fn link<E: PairEps>(
-    patch: &Patch,
-    windows: &[[u32; 4]],
+/// [`run_grid`] compiled with AVX2 (8-wide runs). No FMA: the distances stay bit-identical to the
+/// brute force.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_grid_avx2<E: PairEps>(
+    cloud: &OrganizedCloud,
+    sel: &Selection,
+    radius: &Eps,
     eps: E,
-    is_core: &[bool],
-    neighbours: &[NeighbourBits],
-    sets: &MinRootSets,
-    nearest: &NearestCore,
-) {
-    // Core flags on the patch grid (one byte each), so that runs without a core pixel are skipped
-    // before any distance is computed: only core neighbours matter from here on.
-    let mut core_grid = vec![0u8; patch.stride * patch.h];
-    for (k, &c) in is_core.iter().enumerate() {
-        core_grid[patch.point(k).1] = u8::from(c);
+    mu: usize,
+) -> Dbscan {
+    run_grid(cloud, sel, radius, eps, mu)
+}
+
+/// [`run_grid`] with the widest instruction set this CPU has (or the baseline when `baseline`).
+fn run_grid_dispatch<E: PairEps>(
+    cloud: &OrganizedCloud,
+    sel: &Selection,
+    params: &DbscanParams,
+    eps: E,
+    baseline: bool,
+) -> Dbscan {
+    let (radius, mu) = (&params.eps, params.min_points);
+    #[cfg(target_arch = "x86_64")]
+    if !baseline && std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { run_grid_avx2(cloud, sel, radius, eps, mu) };
     }
-    // Bit i set when pixel s + i is core, for the RUN pixels from s (8 bytes at a time: the
-    // multiply gathers the low bit of each byte into the top byte).
-    let core_bits = |s: usize| {
-        let mut bits = 0u32;
-        for half in 0..RUN / 8 {
-            let mut b = [0u8; 8];
-            b.copy_from_slice(&core_grid[s + 8 * half..s + 8 * half + 8]);
-            let x = u64::from_le_bytes(b);
-            bits |= ((x.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u32) << (8 * half);
-        }
-        bits
-    };
-    let hits = |p, s: usize, c1: usize, col: usize| patch.hits(eps, p, s, c1 + 1 - col);
-    (0..patch.at.len())
-        .into_par_iter()
-        .with_min_len(256)
-        .for_each(|k| {
-            let [c0, c1, r0, r1] = windows[k].map(|x| x as usize);
-            let (p, _) = patch.point(k);
-            let (lu, lv) = (patch.at[k].0 as usize, patch.at[k].1 as usize);
-            if is_core[k] {
-                // Core: unions with the core neighbours in the forward half-window (each core
-                // pair is met once, from its lower index). The root of k's set so far saves the
-                // union when a neighbour is already there.
-                let mut root_k = sets.find(k as u32);
-                for row in lv..=r1 {
-                    let mut col = if row == lv { lu + 1 } else { c0 };
-                    while col <= c1 {
-                        let s = row * patch.stride + col;
-                        let cores = core_bits(s);
-                        let mut bits = if cores == 0 {
-                            0
-                        } else {
-                            hits(p, s, c1, col) & cores
-                        };
-                        while bits != 0 {
-                            let j = patch.index[s + bits.trailing_zeros() as usize];
-                            bits &= bits - 1;
-                            if sets.find(j) != root_k {
-                                sets.union(k as u32, j);
-                                root_k = sets.find(k as u32);
-                            }
-                        }
-                        col += RUN;
-                    }
-                }
-            } else {
-                // Not core: the nearest core neighbour over the whole window, ties to the lowest
-                // index; from the neighbour bits of the core pass when the window fits them.
-                let mut best: Option<(f32, u32)> = None;
-                let mut consider = |i: usize| {
-                    let (dx, dy, dz) = (p.0 - patch.xs[i], p.1 - patch.ys[i], p.2 - patch.zs[i]);
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    let j = patch.index[i];
-                    if best.is_none_or(|(bd, bj)| d2 < bd || (d2 == bd && j < bj)) {
-                        best = Some((d2, j));
-                    }
-                };
-                let win = [c0, c1, r0, r1];
-                if fits_mask(&win) {
-                    let cols = c1 - c0 + 1;
-                    let row_mask: NeighbourBits = (1 << cols) - 1;
-                    let (mut rest, mut row) = (neighbours[k], r0);
-                    while rest != 0 {
-                        let mut bits = (rest & row_mask) as u32;
-                        while bits != 0 {
-                            let i = row * patch.stride + c0 + bits.trailing_zeros() as usize;
-                            bits &= bits - 1;
-                            if core_grid[i] != 0 {
-                                consider(i);
-                            }
-                        }
-                        rest >>= cols;
-                        row += 1;
-                    }
-                }
-                for row in r0..=r1 {
-                    if fits_mask(&win) {
-                        break;
-                    }
-                    let mut col = c0;
-                    while col <= c1 {
-                        let s = row * patch.stride + col;
-                        let cores = core_bits(s);
-                        let mut bits = if cores == 0 {
-                            0
-                        } else {
-                            hits(p, s, c1, col) & cores
-                        };
-                        while bits != 0 {
-                            let i = s + bits.trailing_zeros() as usize;
-                            bits &= bits - 1;
-                            consider(i);
-                        }
-                        col += RUN;
-                    }
-                }
-                if let Some((d2, j)) = best {
-                    nearest.offer(k as u32, d2, j);
-                }
-            }
-        });
+    let _ = baseline;
+    run_grid_baseline(cloud, sel, radius, eps, mu)
 }
 
 /// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
 /// holds every possible neighbour. Returns one entry per selected point, in selection order;
-/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`. Both passes run
-/// on rayon's pool; the result does not depend on the thread count.
+/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`. Runs on the calling
+/// thread (see the module docs, "The stencil").
 ///
 /// ```
 /// use pickcell::geometry::{OrganizedCloud, dbscan::{DbscanParams, Eps, dbscan_organized}};
@@ -792,43 +907,17 @@ pub fn dbscan_organized(
             cluster_sizes: Vec::new(),
         });
     }
-    let patch = Patch::new(cloud, sel);
-    let eps = params.eps;
-    let mu = params.min_points;
-    let windows: Vec<[u32; 4]> = (0..n)
-        .into_par_iter()
-        .with_min_len(1024)
-        .map(|k| patch.window(&eps, k).map(|x| x as u32))
-        .collect();
-    let (is_core, neighbours) = match eps {
-        Eps::Fixed { eps_m } => core_flags(&patch, &windows, FixedEps2(eps_m * eps_m), mu),
-        Eps::RangeAdaptive { min_m, slope } => core_flags(&patch, &windows, AdaptiveEps { min_m, slope }, mu),
-    };
-    // Forward half-windows: every neighbour pair is met once, from its lower index (selection
-    // order is pixel order).
-    let sets = MinRootSets::new(n);
-    let nearest = NearestCore::new(n);
-    match eps {
-        Eps::Fixed { eps_m } => link(
-            &patch,
-            &windows,
-            FixedEps2(eps_m * eps_m),
-            &is_core,
-            &neighbours,
-            &sets,
-            &nearest,
-        ),
-        Eps::RangeAdaptive { min_m, slope } => link(
-            &patch,
-            &windows,
-            AdaptiveEps { min_m, slope },
-            &is_core,
-            &neighbours,
-            &sets,
-            &nearest,
-        ),
+    Ok(organized(cloud, sel, params, false))
+}
+
+/// [`dbscan_organized`] after validation; `baseline` forces the baseline instruction set (tests).
+fn organized(cloud: &OrganizedCloud, sel: &Selection, params: &DbscanParams, baseline: bool) -> Dbscan {
+    match params.eps {
+        Eps::Fixed { eps_m } => run_grid_dispatch(cloud, sel, params, FixedEps2(eps_m * eps_m), baseline),
+        Eps::RangeAdaptive { min_m, slope } => {
+            run_grid_dispatch(cloud, sel, params, AdaptiveEps { min_m, slope }, baseline)
+        }
     }
-    Ok(finish(is_core, sets, nearest))
 }
 
 #[cfg(test)]
@@ -914,13 +1003,20 @@ mod tests {
             let fast = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
             let slow = dbscan_brute_force(&sel.points(&cloud), &params).expect("valid test input");
             assert_eq!(fast, slow, "seed {seed}, {params:?}");
+            // The baseline build of the kernels too (the fast one is AVX2 where the CPU has it).
+            assert_eq!(
+                organized(&cloud, &sel, &params, true),
+                slow,
+                "baseline, seed {seed}"
+            );
         }
     }
 
     #[test]
     fn random_scenes_exercise_cores_borders_and_several_clusters() {
         // Guard against the equality test passing on trivial results.
-        let (mut borders, mut multi, mut noise) = (0, 0, 0);
+        // Guard too that points wider than the stencil (searched on their own) occur.
+        let (mut borders, mut multi, mut noise, mut wide) = (0, 0, 0, 0);
         for seed in 0..24u64 {
             let cloud = random_cloud(seed, 48 + (seed as u32 % 5) * 7, 40 + (seed as u32 % 3) * 5);
             let mut rng = SplitMix64::new(seed, 2);
@@ -928,6 +1024,7 @@ mod tests {
             let sel = cloud.select_where(|_, _| unit(&mut rng) < keep_ratio);
             let params = random_params(&mut rng, cloud.intrinsics());
             let r = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
+            wide += usize::from(!Grid::new(&cloud, &sel, &params.eps).wide.is_empty());
             borders += r
                 .labels
                 .iter()
@@ -938,8 +1035,8 @@ mod tests {
             noise += r.labels.iter().filter(|l| **l == Dbscan::NOISE).count();
         }
         assert!(
-            borders > 100 && multi > 3 && noise > 100,
-            "{borders} {multi} {noise}"
+            borders > 100 && multi > 3 && noise > 100 && wide > 3,
+            "{borders} {multi} {noise} {wide}"
         );
     }
 
