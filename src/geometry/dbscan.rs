@@ -54,9 +54,12 @@
 //!    set, and keeps for each non-core pixel its nearest core partner on each side of the offset
 //!    (smallest squared distance, then lowest index); the two sides are merged at the end.
 //!
-//! Memory is a few arrays over the selection's bounding rectangle: no neighbour lists. One call
-//! runs on one thread ([`localize`](super::localize) runs the masks of a frame in parallel); the
-//! result does not depend on the order of work.
+//! Both sweeps run on rayon's pool in bands of 16 rows (grids of 16 384 pixels or more): a band
+//! writes counts and candidates of its own rows and of the `cv` rows below, so the even bands run
+//! together, then the odd ones; the union-find is lock-free (a link only ever goes from a root to
+//! a lower index, by compare-and-swap). Memory is a few arrays over the selection's bounding
+//! rectangle: no neighbour lists. The result depends neither on the thread count nor on the
+//! order of work.
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
@@ -249,6 +252,15 @@ impl MinRootSets {
         }
     }
 
+    /// [`Self::union`], skipped at once when both have the same parent (most pairs met are
+    /// already in one set).
+    #[inline(always)]
+    fn union_quick(&self, a: u32, b: u32) {
+        if self.0[a as usize].load(Ordering::Relaxed) != self.0[b as usize].load(Ordering::Relaxed) {
+            self.union(a, b);
+        }
+    }
+
     fn union(&self, a: u32, b: u32) {
         loop {
             let (ra, rb) = (self.find(a), self.find(b));
@@ -262,43 +274,6 @@ impl MinRootSets {
             {
                 return;
             }
-        }
-    }
-}
-
-/// Sequential union-find over buffer indices whose root is always the lowest index of its set
-/// (a union links the higher root under the lower one), with path halving.
-struct MinRootForest(Vec<u32>);
-
-impl MinRootForest {
-    fn new(n: usize) -> Self {
-        Self((0..n as u32).collect())
-    }
-
-    #[inline(always)]
-    fn find(&mut self, mut i: u32) -> u32 {
-        loop {
-            let p = self.0[i as usize];
-            if p == i {
-                return i;
-            }
-            let g = self.0[p as usize];
-            self.0[i as usize] = g;
-            i = g;
-        }
-    }
-
-    #[inline(always)]
-    fn union(&mut self, a: u32, b: u32) {
-        // Most pairs met are already in one set, often with the same parent.
-        if self.0[a as usize] == self.0[b as usize] {
-            return;
-        }
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra < rb {
-            self.0[rb as usize] = ra;
-        } else if rb < ra {
-            self.0[ra as usize] = rb;
         }
     }
 }
@@ -675,21 +650,215 @@ fn offer(d: &mut f32, j: &mut u32, d2: f32, at: u32) {
     }
 }
 
-/// The whole organized DBSCAN on a grid; `inline(always)` so that each entry point below compiles
-/// it for its own instruction set.
+/// Rows per band of the parallel sweeps (at least the stencil's row reach, see [`regions`]).
+const BAND_ROWS: usize = 16;
+/// Grids with fewer pixels are swept on the calling thread.
+const PARALLEL_PIXELS: usize = 16_384;
+
+/// The bands of rows `[first, end)` of a grid and, per phase, the buffer regions they write:
+/// band `k` sweeps rows `[k B, (k + 1) B)` and writes rows up to `cv` further down, so bands of the
+/// same parity (`B >= cv`) write disjoint regions and can run at the same time.
+fn regions(h: usize, cv: usize, parallel: bool) -> [Vec<(usize, usize, usize)>; 2] {
+    let b = if parallel { BAND_ROWS.max(cv) } else { h.max(1) };
+    let mut out = [Vec::new(), Vec::new()];
+    for k in 0..h.div_ceil(b) {
+        let (first, end) = (k * b, ((k + 1) * b).min(h));
+        out[k % 2].push((first, end, (end + cv).min(h)));
+    }
+    out
+}
+
+/// Disjoint mutable row regions `[first, last)` (increasing) of a `w`-wide buffer.
+fn carve<T>(mut buf: &mut [T], w: usize, rows: impl Iterator<Item = (usize, usize)>) -> Vec<&mut [T]> {
+    let (mut at, mut out) = (0, Vec::new());
+    for (first, last) in rows {
+        let (_, tail) = std::mem::take(&mut buf).split_at_mut((first - at) * w);
+        let (region, rest) = tail.split_at_mut((last - first) * w);
+        out.push(region);
+        (buf, at) = (rest, last);
+    }
+    out
+}
+
+/// Pass 1 over rows `[first, end)`: `fwd` and `bwd` hold the rows from `first` on.
 #[inline(always)]
-fn run_grid<E: PairEps>(cloud: &OrganizedCloud, sel: &Selection, radius: &Eps, eps: E, mu: usize) -> Dbscan {
-    let g = &Grid::new(cloud, sel, radius);
-    let size = g.w * g.h;
-    // Pass 1: neighbour counts.
-    let (mut fwd, mut bwd) = (vec![0u32; size], vec![0u32; size]);
-    for r in 0..g.h {
+fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
+    let base = first * g.w;
+    for r in first..end {
         for &off in &g.offsets {
             if let Some((a, delta, n)) = g.run(r, off) {
-                let (fa, fb) = (&mut fwd[a..a + n], &mut bwd[a + delta..a + delta + n]);
-                count_run(g, eps, a, a + delta, fa, fb);
+                let (la, lb) = (a - base, a - base + delta);
+                count_run(g, eps, a, a + delta, &mut fwd[la..la + n], &mut bwd[lb..lb + n]);
             }
         }
+    }
+}
+
+/// The read-only inputs of pass 2.
+struct LinkInputs<'a> {
+    g: &'a Grid,
+    core: &'a [u32],
+    core_spans: &'a [(usize, usize)],
+    sets: &'a MinRootSets,
+}
+
+/// Pass 2 over rows `[first, end)`: the candidate arrays hold the rows from `first` on.
+#[inline(always)]
+fn link_band<E: PairEps>(
+    x: &LinkInputs<'_>,
+    eps: E,
+    (first, end): (usize, usize),
+    (ad, aj): (&mut [f32], &mut [u32]),
+    (bd, bj): (&mut [f32], &mut [u32]),
+) {
+    let (g, base) = (x.g, first * x.g.w);
+    let mut links = vec![0u8; g.w];
+    for r in first..end {
+        for &off in &g.offsets {
+            let Some((a, delta, n)) = g.run(r, off) else {
+                continue;
+            };
+            // Only pairs with a core point matter: clip the run to the columns where the `a`
+            // pixel or its partner can be core.
+            let (du, dv) = off;
+            let span = |(lo, hi): (usize, usize), shift: isize| {
+                (lo < hi).then_some((lo as isize - shift, hi as isize - shift))
+            };
+            let hull = match (span(x.core_spans[r], 0), span(x.core_spans[r + dv], du)) {
+                (Some((l1, h1)), Some((l2, h2))) => (l1.min(l2), h1.max(h2)),
+                (Some(s), None) | (None, Some(s)) => s,
+                (None, None) => continue,
+            };
+            let c = (a % g.w) as isize;
+            let (from, to) = (hull.0.max(c), hull.1.min(c + n as isize));
+            if from >= to {
+                continue;
+            }
+            let (a, n) = (a + (from - c) as usize, (to - from) as usize);
+            let b = a + delta;
+            let (la, lb) = (a - base, b - base);
+            let best_a = Best {
+                d2: &mut ad[la..la + n],
+                at: &mut aj[la..la + n],
+            };
+            let best_b = Best {
+                d2: &mut bd[lb..lb + n],
+                at: &mut bj[lb..lb + n],
+            };
+            link_run(g, eps, x.core, (a, b), best_a, best_b, &mut links[..n]);
+            // Eight link bytes (0 or 1) at a time: the multiply gathers their low bits into the
+            // top byte.
+            for (chunk, bytes) in links[..n].chunks(8).enumerate() {
+                let mut w8 = [0u8; 8];
+                w8[..bytes.len()].copy_from_slice(bytes);
+                let mut bits = u64::from_le_bytes(w8).wrapping_mul(0x0102_0408_1020_4080) >> 56;
+                while bits != 0 {
+                    let i = 8 * chunk + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    x.sets.union_quick((a + i) as u32, (b + i) as u32);
+                }
+            }
+        }
+    }
+}
+
+/// The band sweeps compiled for one instruction set.
+trait Kernels: Copy + Send + Sync {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]);
+    fn link<E: PairEps>(
+        self,
+        x: &LinkInputs<'_>,
+        eps: E,
+        rows: (usize, usize),
+        a: (&mut [f32], &mut [u32]),
+        b: (&mut [f32], &mut [u32]),
+    );
+}
+
+/// The baseline instruction set.
+#[derive(Clone, Copy)]
+struct Baseline;
+
+impl Kernels for Baseline {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
+        count_band(g, eps, rows, fwd, bwd)
+    }
+    fn link<E: PairEps>(
+        self,
+        x: &LinkInputs<'_>,
+        eps: E,
+        rows: (usize, usize),
+        a: (&mut [f32], &mut [u32]),
+        b: (&mut [f32], &mut [u32]),
+    ) {
+        link_band(x, eps, rows, a, b)
+    }
+}
+
+/// AVX2 (8-wide runs), only constructed after a run-time check. No FMA: the distances stay
+/// bit-identical to the brute force.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx2(());
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    fn detect() -> Option<Self> {
+        std::arch::is_x86_feature_detected!("avx2").then_some(Self(()))
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn count_band_avx2<E: PairEps>(g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
+    count_band(g, eps, rows, fwd, bwd)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn link_band_avx2<E: PairEps>(
+    x: &LinkInputs<'_>,
+    eps: E,
+    rows: (usize, usize),
+    a: (&mut [f32], &mut [u32]),
+    b: (&mut [f32], &mut [u32]),
+) {
+    link_band(x, eps, rows, a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Kernels for Avx2 {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
+        // SAFETY: `Avx2` exists only where the CPU has AVX2 (`Avx2::detect`).
+        unsafe { count_band_avx2(g, eps, rows, fwd, bwd) }
+    }
+    fn link<E: PairEps>(
+        self,
+        x: &LinkInputs<'_>,
+        eps: E,
+        rows: (usize, usize),
+        a: (&mut [f32], &mut [u32]),
+        b: (&mut [f32], &mut [u32]),
+    ) {
+        // SAFETY: as above.
+        unsafe { link_band_avx2(x, eps, rows, a, b) }
+    }
+}
+
+/// The whole organized DBSCAN on a grid, with the band sweeps of `kernels`.
+fn run_grid<E: PairEps, K: Kernels>(g: &Grid, eps: E, mu: usize, kernels: K, bands: bool) -> Dbscan {
+    let size = g.w * g.h;
+    let phases = regions(g.h, g.cv, bands || size >= PARALLEL_PIXELS);
+    // Pass 1: neighbour counts.
+    let (mut fwd, mut bwd) = (vec![0u32; size], vec![0u32; size]);
+    for phase in &phases {
+        let fw = carve(&mut fwd, g.w, phase.iter().map(|&(f, _, l)| (f, l)));
+        let bw = carve(&mut bwd, g.w, phase.iter().map(|&(f, _, l)| (f, l)));
+        phase
+            .par_iter()
+            .zip(fw)
+            .zip(bw)
+            .for_each(|((&(f, e, _), fw), bw)| kernels.count(g, eps, (f, e), fw, bw));
     }
     for &(l, win) in &g.wide {
         let far = g
@@ -711,56 +880,25 @@ fn run_grid<E: PairEps>(cloud: &OrganizedCloud, sel: &Selection, radius: &Eps, e
     }
     drop((fwd, bwd));
     // Pass 2: links between core neighbours, nearest core neighbour of the others.
-    let mut sets = MinRootForest::new(size);
+    let sets = MinRootSets::new(size);
     let (mut ad, mut aj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
     let (mut bd, mut bj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
-    let mut links = vec![0u8; g.w];
-    for r in 0..g.h {
-        for &off in &g.offsets {
-            let Some((a, delta, n)) = g.run(r, off) else {
-                continue;
-            };
-            // Only pairs with a core point matter: clip the run to the columns where the `a`
-            // pixel or its partner can be core.
-            let (du, dv) = off;
-            let span = |(lo, hi): (usize, usize), shift: isize| {
-                (lo < hi).then_some((lo as isize - shift, hi as isize - shift))
-            };
-            let hull = match (span(core_spans[r], 0), span(core_spans[r + dv], du)) {
-                (Some((l1, h1)), Some((l2, h2))) => (l1.min(l2), h1.max(h2)),
-                (Some(s), None) | (None, Some(s)) => s,
-                (None, None) => continue,
-            };
-            let c = (a % g.w) as isize;
-            let (from, to) = (hull.0.max(c), hull.1.min(c + n as isize));
-            if from >= to {
-                continue;
-            }
-            let (a, n) = (a + (from - c) as usize, (to - from) as usize);
-            {
-                let b = a + delta;
-                let best_a = Best {
-                    d2: &mut ad[a..a + n],
-                    at: &mut aj[a..a + n],
-                };
-                let best_b = Best {
-                    d2: &mut bd[b..b + n],
-                    at: &mut bj[b..b + n],
-                };
-                link_run(g, eps, &core, (a, b), best_a, best_b, &mut links[..n]);
-                // Eight link bytes (0 or 1) at a time: the multiply gathers their low bits into
-                // the top byte.
-                for (chunk, bytes) in links[..n].chunks(8).enumerate() {
-                    let mut w8 = [0u8; 8];
-                    w8[..bytes.len()].copy_from_slice(bytes);
-                    let mut bits = u64::from_le_bytes(w8).wrapping_mul(0x0102_0408_1020_4080) >> 56;
-                    while bits != 0 {
-                        let i = 8 * chunk + bits.trailing_zeros() as usize;
-                        bits &= bits - 1;
-                        sets.union((a + i) as u32, (b + i) as u32);
-                    }
-                }
-            }
+    {
+        let x = LinkInputs {
+            g,
+            core: &core,
+            core_spans: &core_spans,
+            sets: &sets,
+        };
+        for phase in &phases {
+            let rows = || phase.iter().map(|&(f, _, l)| (f, l));
+            let (ad, aj) = (carve(&mut ad, g.w, rows()), carve(&mut aj, g.w, rows()));
+            let (bd, bj) = (carve(&mut bd, g.w, rows()), carve(&mut bj, g.w, rows()));
+            phase
+                .par_iter()
+                .zip(ad.into_par_iter().zip(aj))
+                .zip(bd.into_par_iter().zip(bj))
+                .for_each(|((&(f, e, _), a), b)| kernels.link(&x, eps, (f, e), a, b));
         }
     }
     for &(l, win) in &g.wide {
@@ -816,53 +954,35 @@ fn run_grid<E: PairEps>(cloud: &OrganizedCloud, sel: &Selection, radius: &Eps, e
     }
 }
 
-/// [`run_grid`] compiled for the baseline instruction set.
-fn run_grid_baseline<E: PairEps>(
-    cloud: &OrganizedCloud,
-    sel: &Selection,
-    radius: &Eps,
-    eps: E,
-    mu: usize,
-) -> Dbscan {
-    run_grid(cloud, sel, radius, eps, mu)
+/// How [`organized`] runs (tests force the paths a small input would not take).
+#[derive(Clone, Copy, Default)]
+struct Paths {
+    /// The baseline instruction set even where AVX2 is there.
+    baseline: bool,
+    /// Bands of rows on rayon's pool even for a small grid.
+    bands: bool,
 }
 
-/// [`run_grid`] compiled with AVX2 (8-wide runs). No FMA: the distances stay bit-identical to the
-/// brute force.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn run_grid_avx2<E: PairEps>(
-    cloud: &OrganizedCloud,
-    sel: &Selection,
-    radius: &Eps,
-    eps: E,
-    mu: usize,
-) -> Dbscan {
-    run_grid(cloud, sel, radius, eps, mu)
-}
-
-/// [`run_grid`] with the widest instruction set this CPU has (or the baseline when `baseline`).
+/// [`run_grid`] with the widest instruction set this CPU has (unless `paths.baseline`).
 fn run_grid_dispatch<E: PairEps>(
     cloud: &OrganizedCloud,
     sel: &Selection,
     params: &DbscanParams,
     eps: E,
-    baseline: bool,
+    paths: Paths,
 ) -> Dbscan {
-    let (radius, mu) = (&params.eps, params.min_points);
+    let g = Grid::new(cloud, sel, &params.eps);
     #[cfg(target_arch = "x86_64")]
-    if !baseline && std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        return unsafe { run_grid_avx2(cloud, sel, radius, eps, mu) };
+    if let Some(k) = Avx2::detect().filter(|_| !paths.baseline) {
+        return run_grid(&g, eps, params.min_points, k, paths.bands);
     }
-    let _ = baseline;
-    run_grid_baseline(cloud, sel, radius, eps, mu)
+    run_grid(&g, eps, params.min_points, Baseline, paths.bands)
 }
 
 /// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
 /// holds every possible neighbour. Returns one entry per selected point, in selection order;
-/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`. Runs on the calling
-/// thread (see the module docs, "The stencil").
+/// the result is identical to [`dbscan_brute_force`] on `sel.points(cloud)`. Large selections
+/// run on rayon's pool (see the module docs, "The stencil").
 ///
 /// ```
 /// use pickcell::geometry::{OrganizedCloud, dbscan::{DbscanParams, Eps, dbscan_organized}};
@@ -907,15 +1027,15 @@ pub fn dbscan_organized(
             cluster_sizes: Vec::new(),
         });
     }
-    Ok(organized(cloud, sel, params, false))
+    Ok(organized(cloud, sel, params, Paths::default()))
 }
 
-/// [`dbscan_organized`] after validation; `baseline` forces the baseline instruction set (tests).
-fn organized(cloud: &OrganizedCloud, sel: &Selection, params: &DbscanParams, baseline: bool) -> Dbscan {
+/// [`dbscan_organized`] after validation.
+fn organized(cloud: &OrganizedCloud, sel: &Selection, params: &DbscanParams, paths: Paths) -> Dbscan {
     match params.eps {
-        Eps::Fixed { eps_m } => run_grid_dispatch(cloud, sel, params, FixedEps2(eps_m * eps_m), baseline),
+        Eps::Fixed { eps_m } => run_grid_dispatch(cloud, sel, params, FixedEps2(eps_m * eps_m), paths),
         Eps::RangeAdaptive { min_m, slope } => {
-            run_grid_dispatch(cloud, sel, params, AdaptiveEps { min_m, slope }, baseline)
+            run_grid_dispatch(cloud, sel, params, AdaptiveEps { min_m, slope }, paths)
         }
     }
 }
@@ -1003,9 +1123,25 @@ mod tests {
             let fast = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
             let slow = dbscan_brute_force(&sel.points(&cloud), &params).expect("valid test input");
             assert_eq!(fast, slow, "seed {seed}, {params:?}");
-            // The baseline build of the kernels too (the fast one is AVX2 where the CPU has it).
+            // The other builds and schedules of the kernels too (the default is AVX2 where the
+            // CPU has it, and one band for grids this small).
+            for baseline in [false, true] {
+                let paths = Paths {
+                    baseline,
+                    bands: true,
+                };
+                assert_eq!(
+                    organized(&cloud, &sel, &params, paths),
+                    slow,
+                    "bands, seed {seed}"
+                );
+            }
+            let paths = Paths {
+                baseline: true,
+                bands: false,
+            };
             assert_eq!(
-                organized(&cloud, &sel, &params, true),
+                organized(&cloud, &sel, &params, paths),
                 slow,
                 "baseline, seed {seed}"
             );
