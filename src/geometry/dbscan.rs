@@ -712,7 +712,7 @@ fn link_band<E: PairEps>(
     (bd, bj): (&mut [f32], &mut [u32]),
 ) {
     let (g, base) = (x.g, first * x.g.w);
-    let mut links = vec![0u8; g.w];
+    let mut links = vec![0u8; g.w + 8];
     for r in first..end {
         for &off in &g.offsets {
             let Some((a, delta, n)) = g.run(r, off) else {
@@ -748,9 +748,11 @@ fn link_band<E: PairEps>(
             link_run(g, eps, x.core, (a, b), best_a, best_b, &mut links[..n]);
             // Eight link bytes (0 or 1) at a time: the multiply gathers their low bits into the
             // top byte.
-            for (chunk, bytes) in links[..n].chunks(8).enumerate() {
+            // `links` has 8 spare bytes, cleared here, so that every chunk is whole.
+            links[n..n + 8].fill(0);
+            for (chunk, bytes) in links[..n.div_ceil(8) * 8].chunks_exact(8).enumerate() {
                 let mut w8 = [0u8; 8];
-                w8[..bytes.len()].copy_from_slice(bytes);
+                w8.copy_from_slice(bytes);
                 let mut bits = u64::from_le_bytes(w8).wrapping_mul(0x0102_0408_1020_4080) >> 56;
                 while bits != 0 {
                     let i = 8 * chunk + bits.trailing_zeros() as usize;
