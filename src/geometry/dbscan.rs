@@ -518,9 +518,35 @@ impl Grid {
             }
             radii.push(radius);
         }
-        // Offsets past the rectangle never meet a pair.
-        g.cu = g.cu.min(CAP).min(w - 1);
-        g.cv = g.cv.min(CAP).min(h - 1);
+        // The box half-size `c` (at most the largest radius: offsets past it meet no pair; and
+        // past the rectangle) that minimises the estimated work: every stencil offset sweeps the
+        // selected row spans; a wide point is searched on its own (scalar, about `WIDE_COST`
+        // times a vector lane per pixel) over its window.
+        const WIDE_COST: usize = 16;
+        let mut wide_area = [0usize; CAP + 2];
+        for radius in &radii {
+            let (bucket, area) = match *radius {
+                Some((ru, rv)) => {
+                    let (ru, rv) = (ru as usize, rv as usize);
+                    (ru.max(rv).min(CAP + 1), ((2 * ru + 1) * (2 * rv + 1)).min(w * h))
+                }
+                None => (CAP + 1, w * h),
+            };
+            wide_area[bucket] += area;
+        }
+        let swept: usize = g.spans.iter().map(|&(lo, hi)| hi.saturating_sub(lo)).sum();
+        let (max_u, max_v) = (g.cu.min(w - 1), g.cv.min(h - 1));
+        let best = (0..=CAP)
+            .map(|c| {
+                let (cu, cv) = (c.min(max_u), c.min(max_v));
+                let offsets = cu + cv * (2 * cu + 1);
+                let wide: usize = wide_area[c + 1..].iter().sum();
+                (offsets * swept + WIDE_COST * wide, c)
+            })
+            .min()
+            .map_or(0, |(_, c)| c);
+        g.cu = best.min(max_u);
+        g.cv = best.min(max_v);
         for (&l, radius) in g.at.iter().zip(&radii) {
             let (c, r) = (l as usize % w, l as usize / w);
             let win = match *radius {
