@@ -1,4 +1,4 @@
-//! Geometry benchmarks per stage on the shared 640x480 frames (see docs/bench/geometry.md):
+//! Geometry benchmarks per stage on the shared 640x480 frames (see BENCHMARKS.md):
 //!
 //! - `cheezit/*` and `floor/*`: deprojection, 5 mm voxel filter, RANSAC plane (1 cm, at most
 //!   1000 iterations) on the voxelized cloud, and DBSCAN (ε = 3.5 mm, μ = 30) on the full-resolution

@@ -11,7 +11,7 @@
 //! `--addr HOST` measures a controller on HOST's standard ports instead (for example
 //! `pickcell-ursim --host 127.0.0.12 --powered` in its own process, under `chrt -f`).
 //!
-//! Prints one `name: value unit` line per figure, for docs/bench/ur.md.
+//! Prints one `name: value unit` line per figure, for BENCHMARKS.md.
 
 use std::time::{Duration, Instant};
 
