@@ -26,7 +26,7 @@ mod support {
         if ci() {
             panic!("{what}; CI must not skip");
         }
-        eprintln!("SKIPPED: {what}");
+        pickcell_camera::shared_data::say_skipped(what);
         None
     }
 
@@ -466,7 +466,9 @@ fn gpu_providers_that_the_cpu_runtime_lacks_are_an_error_not_a_fallback() {
         .as_ref()
         .is_ok_and(|p| p.contains(&"CUDAExecutionProvider"));
     if has_cuda {
-        eprintln!("SKIPPED: this runtime has CUDA; the absent-provider error cannot be shown");
+        pickcell_camera::shared_data::say_skipped(
+            "this runtime has CUDA; the absent-provider error cannot be shown",
+        );
         return;
     }
     let text = startup_error(&cfg);

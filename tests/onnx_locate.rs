@@ -22,7 +22,7 @@ fn coco_masks_give_boxes_of_the_objects_size() {
     };
     if let Err(e) = runtime::find_runtime(None) {
         assert!(!ci(), "{e}; CI must not skip");
-        eprintln!("SKIPPED: {e}");
+        pickcell_camera::shared_data::say_skipped(&e.to_string());
         return;
     }
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/tabletop-onnx.toml"))

@@ -33,11 +33,19 @@ pub fn shared_dir() -> Option<PathBuf> {
             dir.display()
         );
     }
-    eprintln!(
-        "SKIPPED: shared data folder {} not found (set PICKCELL_SHARED to run these tests)",
+    say_skipped(&format!(
+        "shared data folder {} not found (set PICKCELL_SHARED to run these tests)",
         dir.display()
-    );
+    ));
     None
+}
+
+/// Prints `SKIPPED: what` on the process's standard error directly, past the test harness's
+/// output capture (which takes only `print!`/`eprint!`), so a plain `cargo test` shows it.
+pub fn say_skipped(what: &str) {
+    use std::io::Write;
+    // Nothing useful can be done when stderr itself is gone.
+    let _ = writeln!(std::io::stderr().lock(), "SKIPPED: {what}");
 }
 
 /// A path inside the shared folder, or `None` when the folder is missing (see [`shared_dir`]).

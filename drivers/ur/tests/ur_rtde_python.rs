@@ -42,7 +42,12 @@ fn ur_rtde_1_6_5_drives_the_simulator() {
             std::env::var("PICKCELL_REQUIRE_UR_RTDE").as_deref() != Ok("1"),
             "PICKCELL_REQUIRE_UR_RTDE=1 but {python} cannot import ur_rtde (pip install ur-rtde==1.6.5)"
         );
-        eprintln!("skipped: {python} has no ur_rtde (pip install ur-rtde==1.6.5, or set PICKCELL_PYTHON)");
+        use std::io::Write;
+        // Straight to stderr, past the harness capture, so a plain `cargo test` shows it.
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "SKIPPED: {python} has no ur_rtde (pip install ur-rtde==1.6.5, or set PICKCELL_PYTHON)"
+        );
         return;
     }
     let ip = free_loopback().expect("a loopback address with the UR ports free");
