@@ -27,6 +27,19 @@ fn text(o: &Output) -> String {
     )
 }
 
+/// Runs `pickcell robot [lead...] words... -- v0 .. v5` (the values after `--`, so negative
+/// numbers are not taken for options).
+fn robot_move(sim: &SimController, words: &[&str], values: &[f64; 6]) -> Output {
+    let args: Vec<String> = words
+        .iter()
+        .map(|s| s.to_string())
+        .chain(std::iter::once("--".to_string()))
+        .chain(values.iter().map(|v| v.to_string()))
+        .collect();
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    tokio::task::block_in_place(|| robot(sim, &refs))
+}
+
 fn max_joint_change(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
@@ -40,13 +53,7 @@ async fn robot_moves_pass_the_safety_limits_of_the_config() {
 
     // Inside every limit: runs to the target.
     let target = [0.1, -1.4, 1.4, -1.6, -1.57, 0.0];
-    let args: Vec<String> = ["move-j", "--speed", "0.8", "--"]
-        .iter()
-        .map(|s| s.to_string())
-        .chain(target.iter().map(|v| v.to_string()))
-        .collect();
-    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = tokio::task::block_in_place(|| robot(&sim, &refs));
+    let o = robot_move(&sim, &["move-j", "--speed", "0.8"], &target);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
         max_joint_change(&sim.state().q, &target) < 1e-3,
@@ -56,13 +63,7 @@ async fn robot_moves_pass_the_safety_limits_of_the_config() {
 
     // Above the embedded config's joint speed cap (1.5 rad/s): refused, nothing moves.
     let before = sim.state().q;
-    let fast: Vec<String> = ["move-j", "--speed", "3.0", "--"]
-        .iter()
-        .map(|s| s.to_string())
-        .chain(start_q.iter().map(|v| v.to_string()))
-        .collect();
-    let refs: Vec<&str> = fast.iter().map(String::as_str).collect();
-    let o = tokio::task::block_in_place(|| robot(&sim, &refs));
+    let o = robot_move(&sim, &["move-j", "--speed", "3.0"], &start_q);
     assert!(
         !o.status.success(),
         "a move above the speed cap ran: {}",
@@ -96,20 +97,12 @@ async fn robot_moves_pass_the_safety_limits_of_the_config() {
     std::fs::write(&small, text_cfg).expect("write");
     let mut target = tcp;
     target[0] += 0.05;
-    let args: Vec<String> = [
-        "--config",
-        small.to_str().expect("utf-8"),
-        "move-l",
-        "--speed",
-        "0.1",
-        "--",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain(target.iter().map(|v| v.to_string()))
-    .collect();
-    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = tokio::task::block_in_place(|| robot(&sim, &refs));
+    let small_path = small.to_str().expect("utf-8");
+    let o = robot_move(
+        &sim,
+        &["--config", small_path, "move-l", "--speed", "0.1"],
+        &target,
+    );
     assert!(
         !o.status.success(),
         "a move out of the workspace ran: {}",
@@ -118,13 +111,7 @@ async fn robot_moves_pass_the_safety_limits_of_the_config() {
     assert!(text(&o).to_lowercase().contains("workspace"), "{}", text(&o));
     assert!(max_joint_change(&sim.state().q, &before) < 1e-6, "the arm moved");
     // The same move inside the default box runs.
-    let args: Vec<String> = ["move-l", "--speed", "0.1", "--"]
-        .iter()
-        .map(|s| s.to_string())
-        .chain(target.iter().map(|v| v.to_string()))
-        .collect();
-    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let o = tokio::task::block_in_place(|| robot(&sim, &refs));
+    let o = robot_move(&sim, &["move-l", "--speed", "0.1"], &target);
     assert!(o.status.success(), "{}", text(&o));
 
     // A bad config stops before anything connects.
@@ -134,23 +121,8 @@ async fn robot_moves_pass_the_safety_limits_of_the_config() {
         pickcell::config::EMBEDDED_DEFAULT.replace("max_state_age_s = 0.1", "max_state_age_s = -1"),
     )
     .expect("write");
-    let o = tokio::task::block_in_place(|| {
-        robot(
-            &sim,
-            &[
-                "--config",
-                bad.to_str().expect("utf-8"),
-                "move-j",
-                "--",
-                "0",
-                "-1.57",
-                "1.57",
-                "-1.57",
-                "-1.57",
-                "0",
-            ],
-        )
-    });
+    let bad_path = bad.to_str().expect("utf-8");
+    let o = robot_move(&sim, &["--config", bad_path, "move-j"], &start_q);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("safety.max_state_age_s") && text(&o).contains("cell.toml"),
