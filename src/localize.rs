@@ -277,14 +277,16 @@ impl Localizer {
     ) -> Result<Option<(Plane, usize)>, GeometryError> {
         let w = cloud.width();
         let frame_pixels = w as usize * cloud.height() as usize;
-        let objects: Vec<&Detection> = detections
-            .iter()
-            .filter(|d| d.mask.count() * 4 <= frame_pixels)
-            .collect();
-        let outside = cloud.select_where(|i, _| {
-            let (x, y) = (i as u32 % w, i as u32 / w);
-            !objects.iter().any(|d| d.mask.contains(x, y))
-        });
+        // One pass over each object mask's pixels, then one flag lookup per frame pixel.
+        let mut masked = vec![false; frame_pixels];
+        for d in detections.iter().filter(|d| d.mask.count() * 4 <= frame_pixels) {
+            for (x, y) in d.mask.pixels() {
+                if let Some(flag) = masked.get_mut(y as usize * w as usize + x as usize) {
+                    *flag = true;
+                }
+            }
+        }
+        let outside = cloud.select_where(|i, _| !masked[i]);
         let points = outside.points(cloud);
         let reduced = crate::geometry::voxel_down_sample(&points, self.config.support_voxel_m as f32)?;
         let params = RansacParams {
