@@ -36,30 +36,38 @@
 //!
 //! # The stencil
 //! Rather than scanning each point's own window, the search tests pixel pairs by **offset**: let
-//! `cu, cv` be the largest window half-sizes over the selection (capped at 8 pixels). Every
-//! offset `(du, dv)` of the forward half of the `(2 cu + 1) x (2 cv + 1)` box (after the centre in
-//! row-major order) is swept over each row at once, `a` pixel against `a + (du, dv)`, as one
-//! contiguous run of coordinates (structure of arrays, NaN where nothing is selected, so no test
-//! passes there), clipped to the columns where both rows have selected pixels. Each pair at a
+//! `cu, cv` be the largest window half-sizes over the selection, capped (at 7 pixels, 5 for the
+//! AVX-512 sweeps) where a smaller box plus the "wide" points below is estimated to cost less.
+//! Every offset `(du, dv)` of the forward half of the `(2 cu + 1) x (2 cv + 1)` box (after the
+//! centre in row-major order) is tested for each pixel `a` against `a + (du, dv)`. Each pair at a
 //! box offset is thus tested exactly once, whatever the windows; a pair within ε further apart
 //! lies in both points' windows (the bound above), so both are "wide" (window beyond the box) and
-//! each wide point tests the part of its own window outside the box on its own. The distance
-//! test is the exact f32 expression of the definitions, so the sweeps can vectorise without
-//! changing any result; they are compiled twice, for the baseline and for AVX2 (chosen at run
-//! time; no FMA, which would change the rounding).
-//! 1. counts: each run adds its hits to both pixels of the pair (two arrays, so the run's two
-//!    sides never alias); a point is core when `1 +` its count reaches μ;
-//! 2. clusters: the same sweep, clipped to columns where either side can be core, marks pairs of
-//!    core neighbours, which are united in a union-find whose roots are the lowest index of their
-//!    set, and keeps for each non-core pixel its nearest core partner on each side of the offset
-//!    (smallest squared distance, then lowest index); the two sides are merged at the end.
+//! each wide point tests the part of its own window outside the box on its own.
 //!
-//! Both sweeps run on rayon's pool in bands of 16 rows (grids of 16 384 pixels or more): a band
-//! writes counts and candidates of its own rows and of the `cv` rows below, so the even bands run
-//! together, then the odd ones; the union-find is lock-free (a link only ever goes from a root to
-//! a lower index, by compare-and-swap). Memory is a few arrays over the selection's bounding
-//! rectangle: no neighbour lists. The result depends neither on the thread count nor on the
-//! order of work.
+//! The grid stores depths only (NaN where nothing is selected, so no test passes there): a point
+//! is `(z · ray_x[u], z · ray_y[v], z)`, exactly as [`OrganizedCloud::from_depth`] computes it.
+//! The distance test is the exact f32 expression of the definitions, so the sweeps vectorise
+//! without changing any result. They are compiled for the baseline and for AVX2 (offset-major:
+//! one offset swept along a row at a time), and written for AVX-512 (chunk-major, see the
+//! `avx512` module); the widest the CPU has is chosen at run time. No FMA, which would change the
+//! rounding.
+//! 1. hits and counts: every tested pair sets the bit of its offset in the **hit word** of its
+//!    first pixel (64 bits per word, one or two words per pixel) and counts for its second one; a
+//!    point's neighbours are `1 +` that count `+` the bits of its own words, and it is core when
+//!    they reach μ;
+//! 2. runs: a row's consecutive core pixels whose offset-(1, 0) bit is set form a **run**; runs
+//!    are connected by definition, so the union-find works on runs (hundreds) rather than pixels;
+//! 3. clusters: from the hit words alone (no distance is computed again), every pair of core
+//!    neighbours unites their runs (skipped when the lane before joins the same two runs), and a
+//!    non-core point keeps its nearest core neighbour (smallest squared distance, then lowest
+//!    index), the only distances this pass computes.
+//!
+//! The sweeps run on rayon's pool in bands of 16 rows (grids of 16 384 pixels or more): a band
+//! writes hit words of its own rows and counts and candidates of its own rows and of the `cv` rows
+//! below, so the even bands run together, then the odd ones; the union-find is lock-free (a link
+//! only ever goes from a root to a lower index, by compare-and-swap). Memory is a few arrays over
+//! the selection's bounding rectangle (about 30 bytes a pixel, kept per thread for the next call):
+//! no neighbour lists. The result depends neither on the thread count nor on the order of work.
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
@@ -68,6 +76,9 @@ use pickcell_camera::Intrinsics;
 use rayon::prelude::*;
 
 use super::{GeometryError, OrganizedCloud, Selection};
+
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 /// The neighbourhood radius.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -392,22 +403,36 @@ fn axis_factor(f: f64, c: f64, pixel: u32) -> f64 {
 /// [`window_radius`] from the column and row factors of [`axis_factor`].
 #[inline(always)]
 fn radius_from_factors(fu: f64, fv: f64, z: f32, reach_m: f64) -> Option<(u32, u32)> {
+    window_scale(z, reach_m).map(|t| radius_from_scale(fu, fv, t))
+}
+
+/// The part of the window bound that depends on the depth: `r / (z - r)` with `r` the reach
+/// plus the rounding margin of the module docs, `None` when `z` is not beyond `r`.
+#[inline(always)]
+fn window_scale(z: f32, reach_m: f64) -> Option<f64> {
     let z = f64::from(z);
     // The rounding margin of the module docs.
     let r = reach_m * (1.0 + 1e-4) + 1e-5 + 1e-6 * z;
     if z.partial_cmp(&r) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
-    let t = r / (z - r);
+    Some(r / (z - r))
+}
+
+/// Window half-widths from the axis factors and [`window_scale`] `t`.
+#[inline(always)]
+fn radius_from_scale(fu: f64, fv: f64, t: f64) -> (u32, u32) {
     // `t > 0`, so the cast truncates to the floor; it saturates past u32, where the window covers
     // any image anyway.
-    Some(((fu * t) as u32, (fv * t) as u32))
+    ((fu * t) as u32, (fv * t) as u32)
 }
 
 /// The pair radius as a monomorphised kernel (so the inner loops vectorise); each computes exactly
 /// what [`Eps::pair_eps2`] computes.
 trait PairEps: Copy + Send + Sync {
     fn eps2(self, za: f32, zb: f32) -> f32;
+    /// `(ε², None)` for a fixed radius, `(min_m, Some(slope))` for the adaptive one.
+    fn lanes(self) -> (f32, Option<f32>);
 }
 
 #[derive(Clone, Copy)]
@@ -417,6 +442,10 @@ impl PairEps for FixedEps2 {
     #[inline(always)]
     fn eps2(self, _: f32, _: f32) -> f32 {
         self.0
+    }
+    #[inline(always)]
+    fn lanes(self) -> (f32, Option<f32>) {
+        (self.0, None)
     }
 }
 
@@ -435,15 +464,32 @@ impl PairEps for AdaptiveEps {
         }
         .pair_eps2(za, zb)
     }
+    #[inline(always)]
+    fn lanes(self) -> (f32, Option<f32>) {
+        (self.min_m, Some(self.slope))
+    }
 }
 
 /// Largest stencil half-size (columns or rows): a point whose window is wider is searched on its
-/// own beyond the stencil (see [`Grid`]).
-const CAP: usize = 8;
+/// own beyond the stencil (see [`Grid`]). At `c = 7` the forward half of the box has
+/// `7 + 7 · 15 = 112` offsets: two words of hit bits per pixel.
+const CAP: usize = 7;
+/// [`CAP`] for the AVX-512 sweeps, whose stencil fits one hit word.
+#[cfg(target_arch = "x86_64")]
+const AVX512_CAP: usize = 5;
+/// Buffer columns of padding on each side of the rectangle: a run's partners lie at most `CAP`
+/// columns beyond it, and the link pass also reads the column before each run and its partners.
+const PAD: usize = CAP + 1;
+/// Hit bits per word of [`Grid::words`].
+const WORD: usize = 64;
+/// Spare elements past the grid in every buffer, so that 16-lane loads at any pixel and its
+/// partners stay inside the allocation.
+const TAIL: usize = 32;
 
-/// The selection laid out on its bounding rectangle (`w` x `h`, row-major, so buffer order is
+/// The selection laid out on its bounding rectangle (`w` x `h` pixels) in buffers of `stride`
+/// columns (the rectangle with [`PAD`] columns either side, row-major, so buffer order is
 /// selection order): coordinates (NaN where not selected, so no distance test passes there), the
-/// selection index of each pixel, each row's span of selected columns, and the stencil.
+/// buffer index of each selected point, each row's span of selected columns, and the stencil.
 ///
 /// The stencil is the forward half of a `(2 cu + 1) x (2 cv + 1)` pixel box (offsets after the
 /// centre in row-major order), with `cu, cv` the largest window half-sizes of the points, capped at
@@ -453,75 +499,124 @@ const CAP: usize = 8;
 struct Grid {
     w: usize,
     h: usize,
+    stride: usize,
     cu: usize,
     cv: usize,
-    xs: Vec<f32>,
-    ys: Vec<f32>,
+    /// Depth of each pixel, NaN where not selected (so no distance test passes there).
     zs: Vec<f32>,
-    /// Selection index of each pixel, `u32::MAX` where none.
-    index: Vec<u32>,
-    /// Buffer index of each selected point.
+    /// Ray of each buffer column and row: a point is `(z · rx[column], z · ry[row], z)`, exactly
+    /// as [`OrganizedCloud::from_depth`] deprojects it, so only depths are stored.
+    rx: Vec<f32>,
+    ry: Vec<f32>,
+    /// Buffer index of each selected point, in selection order (so increasing).
     at: Vec<u32>,
-    /// Per row, the selected columns lie in `lo..hi` (`lo >= hi`: none).
+    /// The points of row `r` are `at[row_at[r]..row_at[r + 1]]`.
+    row_at: Vec<usize>,
+    /// Per row, the selected pixels lie in buffer columns `lo..hi` (`(0, 0)`: none).
     spans: Vec<(usize, usize)>,
-    /// Stencil offsets `(column offset, row offset)`, row offset increasing.
+    /// Stencil offsets `(column offset, row offset)`, row offset increasing; `(1, 0)` first when
+    /// `cu >= 1`.
     offsets: Vec<(isize, usize)>,
-    /// Wide points: buffer index and window `[c0, c1, r0, r1]`.
+    /// Words of hit bits per pixel: one bit per stencil offset, at least one word.
+    words: usize,
+    /// Wide points: buffer index and window `[c0, c1, r0, r1]` in buffer columns and rows.
     wide: Vec<(usize, [usize; 4])>,
 }
 
 impl Grid {
+    /// The grid of `sel`, its depths written into `zs` (a reused buffer, resized here).
     #[inline(always)]
-    fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps) -> Self {
+    fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps, cap: usize, zs: Vec<f32>) -> Self {
+        debug_assert!(cap <= CAP);
         let width = cloud.width();
         let k = cloud.intrinsics();
-        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+        // Selection indices increase, so rows are met in order: no division per point.
+        let (mut x0, mut x1) = (u32::MAX, 0);
+        let mut row = (0u32, 0u32);
+        let rows_of = |row: &mut (u32, u32), i: u32| {
+            while i >= row.1 + width {
+                *row = (row.0 + 1, row.1 + width);
+            }
+            (i - row.1, row.0)
+        };
         for &i in &sel.indices {
-            let (u, v) = (i % width, i / width);
+            let (u, _) = rows_of(&mut row, i);
             x0 = x0.min(u);
             x1 = x1.max(u);
-            y0 = y0.min(v);
-            y1 = y1.max(v);
         }
+        let (first, last) = (sel.indices[0], sel.indices[sel.len() - 1]);
+        let (y0, y1) = (first / width, last / width);
         let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+        let stride = PAD + w + PAD;
         let col_factor: Vec<f64> = (x0..=x1).map(|u| axis_factor(k.fx, k.cx, u)).collect();
         let row_factor: Vec<f64> = (y0..=y1).map(|v| axis_factor(k.fy, k.cy, v)).collect();
+        // The rays of `OrganizedCloud::from_depth` (checked below in debug builds).
+        let mut rx = vec![0.0f32; stride + TAIL];
+        for (col, ray) in rx[PAD..PAD + w].iter_mut().enumerate() {
+            *ray = ((f64::from(x0 + col as u32) - k.cx) / k.fx) as f32;
+        }
+        let ry: Vec<f32> = (y0..=y1).map(|v| ((f64::from(v) - k.cy) / k.fy) as f32).collect();
+        let mut zs = zs;
+        zs.clear();
+        zs.resize(stride * h + TAIL, f32::NAN);
         let mut g = Self {
             w,
             h,
+            stride,
             cu: 0,
             cv: 0,
-            xs: vec![f32::NAN; w * h],
-            ys: vec![f32::NAN; w * h],
-            zs: vec![f32::NAN; w * h],
-            index: vec![u32::MAX; w * h],
+            zs,
+            rx,
+            ry,
             at: Vec::with_capacity(sel.len()),
+            row_at: vec![0; h + 1],
             spans: vec![(usize::MAX, 0); h],
             offsets: Vec::new(),
+            words: 1,
             wide: Vec::new(),
         };
         let pts = cloud.points();
         let mut radii = Vec::with_capacity(sel.len());
-        for (s, &i) in sel.indices.iter().enumerate() {
-            let (c, r) = ((i % width - x0) as usize, (i / width - y0) as usize);
-            let l = c + r * w;
+        let mut row = (y0, y0 * width);
+        // Neighbouring pixels often share a depth (it is quantised): reuse its window scale.
+        let mut last = (f32::NAN, None);
+        for &i in &sel.indices {
+            let (u, v) = rows_of(&mut row, i);
+            let (c, r) = ((u - x0) as usize, (v - y0) as usize);
+            let l = r * stride + PAD + c;
             let p = pts[i as usize];
-            (g.xs[l], g.ys[l], g.zs[l]) = (p.x, p.y, p.z);
-            g.index[l] = s as u32;
+            g.zs[l] = p.z;
+            debug_assert!(
+                (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
+                    && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
+                "the grid's rays must deproject exactly like the cloud"
+            );
             g.at.push(l as u32);
+            g.row_at[r + 1] = g.at.len();
             let span = &mut g.spans[r];
-            *span = (span.0.min(c), span.1.max(c + 1));
-            let radius = radius_from_factors(col_factor[c], row_factor[r], p.z, eps.reach(p.z));
+            *span = (span.0.min(PAD + c), span.1.max(PAD + c + 1));
+            if p.z.to_bits() != last.0.to_bits() {
+                last = (p.z, window_scale(p.z, eps.reach(p.z)));
+            }
+            let radius = last.1.map(|t| radius_from_scale(col_factor[c], row_factor[r], t));
             if let Some((ru, rv)) = radius {
                 g.cu = g.cu.max(ru as usize);
                 g.cv = g.cv.max(rv as usize);
             }
             radii.push(radius);
         }
+        for r in 1..=h {
+            g.row_at[r] = g.row_at[r].max(g.row_at[r - 1]);
+        }
+        for span in &mut g.spans {
+            if span.0 >= span.1 {
+                *span = (0, 0);
+            }
+        }
         // The box half-size `c` (at most the largest radius: offsets past it meet no pair; and
         // past the rectangle) that minimises the estimated work: every stencil offset sweeps the
-        // selected row spans; a wide point is searched on its own (scalar, about `WIDE_COST`
-        // times a vector lane per pixel) over its window.
+        // selected row spans twice; a wide point is searched on its own (scalar, about
+        // `WIDE_COST` times a vector lane per pixel) over its window.
         const WIDE_COST: usize = 16;
         let mut wide_area = [0usize; CAP + 2];
         for radius in &radii {
@@ -534,9 +629,9 @@ impl Grid {
             };
             wide_area[bucket] += area;
         }
-        let swept: usize = g.spans.iter().map(|&(lo, hi)| hi.saturating_sub(lo)).sum();
+        let swept: usize = g.spans.iter().map(|&(lo, hi)| hi - lo).sum();
         let (max_u, max_v) = (g.cu.min(w - 1), g.cv.min(h - 1));
-        let best = (0..=CAP)
+        let best = (0..=cap)
             .map(|c| {
                 let (cu, cv) = (c.min(max_u), c.min(max_v));
                 let offsets = cu + cv * (2 * cu + 1);
@@ -548,16 +643,16 @@ impl Grid {
         g.cu = best.min(max_u);
         g.cv = best.min(max_v);
         for (&l, radius) in g.at.iter().zip(&radii) {
-            let (c, r) = (l as usize % w, l as usize / w);
+            let (c, r) = (l as usize % stride, l as usize / stride);
             let win = match *radius {
                 Some((ru, rv)) if ru as usize <= g.cu && rv as usize <= g.cv => continue,
                 Some((ru, rv)) => [
-                    c.saturating_sub(ru as usize),
-                    c.saturating_add(ru as usize).min(w - 1),
+                    c.saturating_sub(ru as usize).max(PAD),
+                    c.saturating_add(ru as usize).min(PAD + w - 1),
                     r.saturating_sub(rv as usize),
                     r.saturating_add(rv as usize).min(h - 1),
                 ],
-                None => [0, w - 1, 0, h - 1],
+                None => [PAD, PAD + w - 1, 0, h - 1],
             };
             g.wide.push((l as usize, win));
         }
@@ -566,7 +661,13 @@ impl Grid {
             .map(|du| (du, 0))
             .chain((1..=cv).flat_map(|dv| (-cu..=cu).map(move |du| (du, dv))))
             .collect();
+        g.words = g.offsets.len().div_ceil(WORD).max(1);
         g
+    }
+
+    /// Pixels in the buffers.
+    fn size(&self) -> usize {
+        self.stride * self.h
     }
 
     /// For row `r` and stencil offset `(du, dv)`: the buffer index of the first `a` pixel, the
@@ -583,96 +684,171 @@ impl Grid {
         if start >= end {
             return None;
         }
-        let a = r * self.w + start as usize;
-        let delta = (dv * self.w) as isize + du;
+        let a = r * self.stride + start as usize;
+        let delta = (dv * self.stride) as isize + du;
         Some((a, delta as usize, (end - start) as usize))
     }
 
     /// The pixels of a wide point's window outside the stencil box, as buffer indices.
     fn far_window(&self, l: usize, win: [usize; 4]) -> impl Iterator<Item = usize> + '_ {
-        let (c, r) = (l % self.w, l / self.w);
+        let (c, r) = (l % self.stride, l / self.stride);
         let [c0, c1, r0, r1] = win;
         (r0..=r1).flat_map(move |row| {
             (c0..=c1)
                 .filter(move |&col| col.abs_diff(c) > self.cu || row.abs_diff(r) > self.cv)
-                .map(move |col| row * self.w + col)
+                .map(move |col| row * self.stride + col)
         })
+    }
+
+    /// The point at buffer index `l` (NaN where none).
+    #[inline(always)]
+    fn point(&self, l: usize) -> (f32, f32, f32) {
+        let z = self.zs[l];
+        (z * self.rx[l % self.stride], z * self.ry[l / self.stride], z)
     }
 
     #[inline(always)]
     fn d2(&self, a: usize, b: usize) -> f32 {
-        let (dx, dy, dz) = (
-            self.xs[a] - self.xs[b],
-            self.ys[a] - self.ys[b],
-            self.zs[a] - self.zs[b],
-        );
+        let (pa, pb) = (self.point(a), self.point(b));
+        let (dx, dy, dz) = (pa.0 - pb.0, pa.1 - pb.1, pa.2 - pb.2);
         dx * dx + dy * dy + dz * dz
     }
 }
 
-/// Neighbour counts (without the point itself) of the pixels of a stencil run: `fa` gets the hits
-/// of the `a` pixels, `fb` those of their partners.
+/// Pass 1 on one stencil run `a..a + n` against `b..b + n`: sets `bit` in the hit word of each `a`
+/// pixel whose partner is a neighbour (`bits` starts at the word of pixel `a`, `words` apart) and
+/// counts the hit for the partner (`counts` starts at pixel `b`).
 #[inline(always)]
-fn count_run<E: PairEps>(g: &Grid, eps: E, a: usize, b: usize, fa: &mut [u32], fb: &mut [u32]) {
-    let n = fa.len();
-    let (ax, ay, az) = (&g.xs[a..a + n], &g.ys[a..a + n], &g.zs[a..a + n]);
-    let (bx, by, bz) = (&g.xs[b..b + n], &g.ys[b..b + n], &g.zs[b..b + n]);
-    let fb = &mut fb[..n];
-    for i in 0..n {
-        let (dx, dy, dz) = (ax[i] - bx[i], ay[i] - by[i], az[i] - bz[i]);
-        let d2 = dx * dx + dy * dy + dz * dz;
-        let hit = u32::from(d2 <= eps.eps2(az[i], bz[i]));
-        fa[i] += hit;
-        fb[i] += hit;
-    }
-}
-
-/// Nearest-core candidates `(squared distance, buffer index)` of one side of a stencil run.
-struct Best<'a> {
-    d2: &'a mut [f32],
-    at: &'a mut [u32],
-}
-
-/// Links and border candidates of a stencil run: `links[i]` is set when both pixels are core
-/// neighbours; a non-core pixel whose partner is a core neighbour keeps the nearer candidate
-/// (ties to the lower buffer index).
-#[inline(always)]
-fn link_run<E: PairEps>(
+fn count_run<E: PairEps>(
     g: &Grid,
     eps: E,
-    core: &[u32],
-    (a, b): (usize, usize),
-    best_a: Best<'_>,
-    best_b: Best<'_>,
-    links: &mut [u8],
+    (a, b, n): (usize, usize, usize),
+    bit: u64,
+    bits: &mut [u64],
+    words: usize,
+    counts: &mut [u32],
 ) {
-    let n = links.len();
-    let (ax, ay, az) = (&g.xs[a..a + n], &g.ys[a..a + n], &g.zs[a..a + n]);
-    let (bx, by, bz) = (&g.xs[b..b + n], &g.ys[b..b + n], &g.zs[b..b + n]);
-    let (ca, cb) = (&core[a..a + n], &core[b..b + n]);
-    let (ad, aj) = (&mut best_a.d2[..n], &mut best_a.at[..n]);
-    let (bd, bj) = (&mut best_b.d2[..n], &mut best_b.at[..n]);
-    for i in 0..n {
-        let (dx, dy, dz) = (ax[i] - bx[i], ay[i] - by[i], az[i] - bz[i]);
-        let d2 = dx * dx + dy * dy + dz * dz;
-        let hit = d2 <= eps.eps2(az[i], bz[i]);
-        let (ka, kb) = (ca[i] != 0, cb[i] != 0);
-        links[i] = u8::from(hit & ka & kb);
-        let (ja, jb) = ((b + i) as u32, (a + i) as u32);
-        let up_a = hit & kb & !ka & ((d2 < ad[i]) | ((d2 == ad[i]) & (ja < aj[i])));
-        ad[i] = if up_a { d2 } else { ad[i] };
-        aj[i] = if up_a { ja } else { aj[i] };
-        let up_b = hit & ka & !kb & ((d2 < bd[i]) | ((d2 == bd[i]) & (jb < bj[i])));
-        bd[i] = if up_b { d2 } else { bd[i] };
-        bj[i] = if up_b { jb } else { bj[i] };
+    let (az, bz) = (&g.zs[a..a + n], &g.zs[b..b + n]);
+    let (rxa, rxb) = (&g.rx[a % g.stride..][..n], &g.rx[b % g.stride..][..n]);
+    let (rya, ryb) = (g.ry[a / g.stride], g.ry[b / g.stride]);
+    let counts = &mut counts[..n];
+    if words == 1 {
+        let bits = &mut bits[..n];
+        for i in 0..n {
+            let (ax, ay, bx, by) = (az[i] * rxa[i], az[i] * rya, bz[i] * rxb[i], bz[i] * ryb);
+            let (dx, dy, dz) = (ax - bx, ay - by, az[i] - bz[i]);
+            let hit = dx * dx + dy * dy + dz * dz <= eps.eps2(az[i], bz[i]);
+            bits[i] |= if hit { bit } else { 0 };
+            counts[i] += u32::from(hit);
+        }
+    } else {
+        for i in 0..n {
+            let (ax, ay, bx, by) = (az[i] * rxa[i], az[i] * rya, bz[i] * rxb[i], bz[i] * ryb);
+            let (dx, dy, dz) = (ax - bx, ay - by, az[i] - bz[i]);
+            let hit = dx * dx + dy * dy + dz * dz <= eps.eps2(az[i], bz[i]);
+            bits[i * words] |= if hit { bit } else { 0 };
+            counts[i] += u32::from(hit);
+        }
     }
 }
 
-/// Sets `d`, `j` to the candidate `(d2, at)` when it is nearer (ties to the lower index).
+/// Pass 1 over rows `[first, end)`: hit bits of the band's pixels (`bits` holds rows `first..end`)
+/// and partner counts (`counts` holds the rows from `first` on).
 #[inline(always)]
-fn offer(d: &mut f32, j: &mut u32, d2: f32, at: u32) {
-    if d2 < *d || (d2 == *d && at < *j) {
-        (*d, *j) = (d2, at);
+fn count_band<E: PairEps>(
+    g: &Grid,
+    eps: E,
+    (first, end): (usize, usize),
+    bits: &mut [u64],
+    counts: &mut [u32],
+) {
+    let base = first * g.stride;
+    for r in first..end {
+        for (k, &off) in g.offsets.iter().enumerate() {
+            if let Some((a, delta, n)) = g.run(r, off) {
+                let (la, lb) = (a - base, a - base + delta);
+                let (word, bit) = (k / WORD, 1u64 << (k % WORD));
+                count_run(
+                    g,
+                    eps,
+                    (a, a + delta, n),
+                    bit,
+                    &mut bits[la * g.words + word..],
+                    g.words,
+                    &mut counts[lb..],
+                );
+            }
+        }
+    }
+}
+
+/// The read-only inputs of pass 2.
+struct LinkInputs<'a> {
+    g: &'a Grid,
+    /// Hit bits of pass 1, [`Grid::words`] per pixel.
+    bits: &'a [u64],
+    /// 1 where the pixel is a core point.
+    core: &'a [u8],
+    /// Per row, the core pixels lie in buffer columns `lo..hi` (`lo >= hi`: none).
+    core_spans: &'a [(usize, usize)],
+    /// Run of each core pixel (see [`run_grid`]); anything elsewhere.
+    runs: &'a [u32],
+    /// Union-find over runs.
+    sets: &'a MinRootSets,
+}
+
+/// What the link pass does for one lane of a stencil run (bits of [`link_codes`]).
+const LINK: u8 = 1;
+const OFFER_TO_A: u8 = 2;
+const OFFER_TO_B: u8 = 4;
+
+/// Pass 2 codes of a stencil run `a..a + n` against `b..b + n` at hit bit `shift` of word `word`:
+/// [`LINK`] where both are core neighbours, unless the lane before was a link between the same two
+/// runs (its union covers this one); [`OFFER_TO_A`] where `a` is not core and its partner is a
+/// core neighbour, [`OFFER_TO_B`] the other way round. The lane before a run's first lane is
+/// never a link of this run (it would lie inside the run), so reading it is safe and exact.
+#[inline(always)]
+fn link_codes(x: &LinkInputs<'_>, (a, b): (usize, usize), (word, shift): (usize, usize), code: &mut [u8]) {
+    let n = code.len();
+    let words = x.g.words;
+    let (ka, kap) = (&x.core[a..a + n], &x.core[a - 1..a - 1 + n]);
+    let (kb, kbp) = (&x.core[b..b + n], &x.core[b - 1..b - 1 + n]);
+    let (ra, rap) = (&x.runs[a..a + n], &x.runs[a - 1..a - 1 + n]);
+    let (rb, rbp) = (&x.runs[b..b + n], &x.runs[b - 1..b - 1 + n]);
+    if words == 1 {
+        let (h, hp) = (&x.bits[a..a + n], &x.bits[a - 1..a - 1 + n]);
+        for i in 0..n {
+            let (hit, hit_prev) = (((h[i] >> shift) & 1) as u8, ((hp[i] >> shift) & 1) as u8);
+            let same = (ra[i] == rap[i]) & (rb[i] == rbp[i]);
+            code[i] = lane_code((hit, ka[i], kb[i]), (hit_prev, kap[i], kbp[i]), same);
+        }
+    } else {
+        for i in 0..n {
+            let (h, hp) = (x.bits[(a + i) * words + word], x.bits[(a + i - 1) * words + word]);
+            let (hit, hit_prev) = (((h >> shift) & 1) as u8, ((hp >> shift) & 1) as u8);
+            let same = (ra[i] == rap[i]) & (rb[i] == rbp[i]);
+            code[i] = lane_code((hit, ka[i], kb[i]), (hit_prev, kap[i], kbp[i]), same);
+        }
+    }
+}
+
+/// One lane of [`link_codes`] from `(hit, a core, b core)` of the lane and of the lane before
+/// (all 0 or 1), and whether both lanes join the same two runs.
+#[inline(always)]
+fn lane_code((hit, ka, kb): (u8, u8, u8), (hit_prev, kap, kbp): (u8, u8, u8), same: bool) -> u8 {
+    let link = hit & ka & kb;
+    let repeat = hit_prev & kap & kbp & u8::from(same);
+    (link & !repeat) | ((hit & !ka & kb) << 1) | ((hit & ka & !kb) << 2)
+}
+
+/// Keeps in `slot` the nearer core candidate: keys are `(squared distance bits << 32) | buffer
+/// index`, so the minimum is the nearest, ties to the lower index (squared distances are finite
+/// and non-negative, so their bits order like the numbers).
+#[inline(always)]
+fn offer_key(slot: &mut u64, d2: f32, core_at: usize) {
+    let key = (u64::from(d2.to_bits()) << 32) | core_at as u64;
+    if key < *slot {
+        *slot = key;
     }
 }
 
@@ -681,7 +857,7 @@ const BAND_ROWS: usize = 16;
 /// Grids with fewer pixels are swept on the calling thread.
 const PARALLEL_PIXELS: usize = 16_384;
 
-/// The bands of rows `[first, end)` of a grid and, per phase, the buffer regions they write:
+/// The bands of rows of a grid and, per phase, the buffer regions they write:
 /// band `k` sweeps rows `[k B, (k + 1) B)` and writes rows up to `cv` further down, so bands of the
 /// same parity (`B >= cv`) write disjoint regions and can run at the same time.
 fn regions(h: usize, cv: usize, parallel: bool) -> [Vec<(usize, usize, usize)>; 2] {
@@ -706,41 +882,14 @@ fn carve<T>(mut buf: &mut [T], w: usize, rows: impl Iterator<Item = (usize, usiz
     out
 }
 
-/// Pass 1 over rows `[first, end)`: `fwd` and `bwd` hold the rows from `first` on.
+/// Pass 2 over rows `[first, end)`: unions of linked runs, and the nearest core candidate of each
+/// non-core pixel (`cand` holds the rows from `first` on).
 #[inline(always)]
-fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
-    let base = first * g.w;
+fn link_band<E: PairEps>(x: &LinkInputs<'_>, _eps: E, (first, end): (usize, usize), cand: &mut [u64]) {
+    let (g, base) = (x.g, first * x.g.stride);
+    let mut code = vec![0u8; g.w + 8];
     for r in first..end {
-        for &off in &g.offsets {
-            if let Some((a, delta, n)) = g.run(r, off) {
-                let (la, lb) = (a - base, a - base + delta);
-                count_run(g, eps, a, a + delta, &mut fwd[la..la + n], &mut bwd[lb..lb + n]);
-            }
-        }
-    }
-}
-
-/// The read-only inputs of pass 2.
-struct LinkInputs<'a> {
-    g: &'a Grid,
-    core: &'a [u32],
-    core_spans: &'a [(usize, usize)],
-    sets: &'a MinRootSets,
-}
-
-/// Pass 2 over rows `[first, end)`: the candidate arrays hold the rows from `first` on.
-#[inline(always)]
-fn link_band<E: PairEps>(
-    x: &LinkInputs<'_>,
-    eps: E,
-    (first, end): (usize, usize),
-    (ad, aj): (&mut [f32], &mut [u32]),
-    (bd, bj): (&mut [f32], &mut [u32]),
-) {
-    let (g, base) = (x.g, first * x.g.w);
-    let mut links = vec![0u8; g.w + 8];
-    for r in first..end {
-        for &off in &g.offsets {
+        for (k, &off) in g.offsets.iter().enumerate() {
             let Some((a, delta, n)) = g.run(r, off) else {
                 continue;
             };
@@ -755,35 +904,37 @@ fn link_band<E: PairEps>(
                 (Some(s), None) | (None, Some(s)) => s,
                 (None, None) => continue,
             };
-            let c = (a % g.w) as isize;
+            let c = (a % g.stride) as isize;
             let (from, to) = (hull.0.max(c), hull.1.min(c + n as isize));
             if from >= to {
                 continue;
             }
             let (a, n) = (a + (from - c) as usize, (to - from) as usize);
             let b = a + delta;
-            let (la, lb) = (a - base, b - base);
-            let best_a = Best {
-                d2: &mut ad[la..la + n],
-                at: &mut aj[la..la + n],
-            };
-            let best_b = Best {
-                d2: &mut bd[lb..lb + n],
-                at: &mut bj[lb..lb + n],
-            };
-            link_run(g, eps, x.core, (a, b), best_a, best_b, &mut links[..n]);
-            // Eight link bytes (0 or 1) at a time: the multiply gathers their low bits into the
-            // top byte.
-            // `links` has 8 spare bytes, cleared here, so that every chunk is whole.
-            links[n..n + 8].fill(0);
-            for (chunk, bytes) in links[..n.div_ceil(8) * 8].chunks_exact(8).enumerate() {
+            link_codes(x, (a, b), (k / WORD, k % WORD), &mut code[..n]);
+            // `code` has 8 spare bytes, cleared here, so that every chunk is whole.
+            code[n..n + 8].fill(0);
+            for (chunk, bytes) in code[..n.div_ceil(8) * 8].chunks_exact(8).enumerate() {
                 let mut w8 = [0u8; 8];
                 w8.copy_from_slice(bytes);
-                let mut bits = u64::from_le_bytes(w8).wrapping_mul(0x0102_0408_1020_4080) >> 56;
-                while bits != 0 {
-                    let i = 8 * chunk + bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    x.sets.union_quick((a + i) as u32, (b + i) as u32);
+                let mut lanes = u64::from_le_bytes(w8);
+                while lanes != 0 {
+                    let byte = lanes.trailing_zeros() as usize / 8;
+                    let what = (lanes >> (8 * byte)) as u8;
+                    lanes &= !(0xFF << (8 * byte));
+                    let (la, lb) = (a + 8 * chunk + byte, b + 8 * chunk + byte);
+                    if what & LINK != 0 {
+                        x.sets.union_quick(x.runs[la], x.runs[lb]);
+                    }
+                    if what & (OFFER_TO_A | OFFER_TO_B) != 0 {
+                        let d2 = g.d2(la, lb);
+                        if what & OFFER_TO_A != 0 {
+                            offer_key(&mut cand[la - base], d2, lb);
+                        }
+                        if what & OFFER_TO_B != 0 {
+                            offer_key(&mut cand[lb - base], d2, la);
+                        }
+                    }
                 }
             }
         }
@@ -792,15 +943,17 @@ fn link_band<E: PairEps>(
 
 /// The band sweeps compiled for one instruction set.
 trait Kernels: Copy + Send + Sync {
-    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]);
-    fn link<E: PairEps>(
-        self,
-        x: &LinkInputs<'_>,
-        eps: E,
-        rows: (usize, usize),
-        a: (&mut [f32], &mut [u32]),
-        b: (&mut [f32], &mut [u32]),
-    );
+    /// Pass 1: the hit words of the band's rows (`bits` holds them) and, unless
+    /// [`Kernels::count_backward`] does it, each hit counted for the partner (`counts` holds the
+    /// rows from the band's first on).
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], counts: &mut [u32]);
+    /// After every band's `count`: each pixel's hits from the pixels behind it, for the kernels
+    /// whose `count` leaves them (`counts` holds the band's rows on); `false` for the others.
+    fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]);
+    /// Whether [`Kernels::count_backward`] is needed (else `count` counts for the partners).
+    const COUNTS_BACKWARD: bool;
+    /// Pass 2 (see [`link_band`]).
+    fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]);
 }
 
 /// The baseline instruction set.
@@ -808,26 +961,25 @@ trait Kernels: Copy + Send + Sync {
 struct Baseline;
 
 impl Kernels for Baseline {
-    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
-        count_band(g, eps, rows, fwd, bwd)
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], counts: &mut [u32]) {
+        count_band(g, eps, rows, bits, counts)
     }
-    fn link<E: PairEps>(
-        self,
-        x: &LinkInputs<'_>,
-        eps: E,
-        rows: (usize, usize),
-        a: (&mut [f32], &mut [u32]),
-        b: (&mut [f32], &mut [u32]),
-    ) {
-        link_band(x, eps, rows, a, b)
+    fn count_backward(self, _: &Grid, _: (usize, usize), _: &[u64], _: &mut [u32]) {}
+    const COUNTS_BACKWARD: bool = false;
+    fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
+        link_band(x, eps, rows, cand)
     }
 }
 
-/// AVX2 (8-wide runs), only constructed after a run-time check. No FMA: the distances stay
-/// bit-identical to the brute force.
+/// An x86-64 instruction set beyond the baseline, only constructed after a run-time check.
+/// No FMA: the distances stay bit-identical to the brute force.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct Avx2(());
+
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx512(());
 
 #[cfg(target_arch = "x86_64")]
 impl Avx2 {
@@ -837,96 +989,191 @@ impl Avx2 {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn count_band_avx2<E: PairEps>(g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
-    count_band(g, eps, rows, fwd, bwd)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn link_band_avx2<E: PairEps>(
-    x: &LinkInputs<'_>,
-    eps: E,
-    rows: (usize, usize),
-    a: (&mut [f32], &mut [u32]),
-    b: (&mut [f32], &mut [u32]),
-) {
-    link_band(x, eps, rows, a, b)
-}
-
-#[cfg(target_arch = "x86_64")]
-impl Kernels for Avx2 {
-    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), fwd: &mut [u32], bwd: &mut [u32]) {
-        // SAFETY: `Avx2` exists only where the CPU has AVX2 (`Avx2::detect`).
-        unsafe { count_band_avx2(g, eps, rows, fwd, bwd) }
+impl Avx512 {
+    fn detect() -> Option<Self> {
+        (std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("avx512dq"))
+        .then_some(Self(()))
     }
-    fn link<E: PairEps>(
-        self,
-        x: &LinkInputs<'_>,
-        eps: E,
-        rows: (usize, usize),
-        a: (&mut [f32], &mut [u32]),
-        b: (&mut [f32], &mut [u32]),
-    ) {
+}
+
+/// Compiles the band sweeps for one instruction set and implements [`Kernels`] with them.
+#[cfg(target_arch = "x86_64")]
+macro_rules! x86_kernels {
+    ($set:ident, $count:ident, $link:ident, $features:literal) => {
+        #[target_feature(enable = $features)]
+        fn $count<E: PairEps>(g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], counts: &mut [u32]) {
+            count_band(g, eps, rows, bits, counts)
+        }
+
+        #[target_feature(enable = $features)]
+        fn $link<E: PairEps>(x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
+            link_band(x, eps, rows, cand)
+        }
+
+        impl Kernels for $set {
+            fn count<E: PairEps>(
+                self,
+                g: &Grid,
+                eps: E,
+                rows: (usize, usize),
+                bits: &mut [u64],
+                counts: &mut [u32],
+            ) {
+                // SAFETY: the value exists only where the CPU has these features (`detect`).
+                unsafe { $count(g, eps, rows, bits, counts) }
+            }
+            fn count_backward(self, _: &Grid, _: (usize, usize), _: &[u64], _: &mut [u32]) {}
+            const COUNTS_BACKWARD: bool = false;
+            fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
+                // SAFETY: as above.
+                unsafe { $link(x, eps, rows, cand) }
+            }
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+x86_kernels!(Avx2, count_band_avx2, link_band_avx2, "avx2");
+
+#[cfg(target_arch = "x86_64")]
+impl Kernels for Avx512 {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], _: &mut [u32]) {
+        // SAFETY: `Avx512` exists only where the CPU has these features (`detect`).
+        unsafe { avx512::count_band(g, eps, rows, bits) }
+    }
+    fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]) {
         // SAFETY: as above.
-        unsafe { link_band_avx2(x, eps, rows, a, b) }
+        unsafe { avx512::count_backward(g, rows, bits, counts) }
+    }
+    const COUNTS_BACKWARD: bool = true;
+    fn link<E: PairEps>(self, x: &LinkInputs<'_>, _eps: E, rows: (usize, usize), cand: &mut [u64]) {
+        // SAFETY: as above.
+        unsafe { avx512::link_band(x, rows, cand) }
     }
 }
+
+/// Buffers of earlier runs on this thread, reused so that large grids neither allocate nor fault
+/// in fresh pages on every call (they stay in cache between the frames of a stream). A run takes
+/// them out and puts them back after; a run nested on the same thread (rayon's work stealing)
+/// finds none and allocates its own. They hold at most the largest grid a thread has seen: about
+/// 30 bytes per pixel of its rectangle.
+#[derive(Default)]
+struct Scratch {
+    zs: Vec<f32>,
+    bits: Vec<u64>,
+    counts: Vec<u32>,
+    core: Vec<u8>,
+    cand: Vec<u64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::Cell<Scratch> = std::cell::Cell::new(Scratch::default());
+}
+
+/// `buf` as `n` copies of `fill`, reusing its allocation.
+fn refill<T: Copy>(buf: &mut Vec<T>, n: usize, fill: T) -> &mut [T] {
+    buf.clear();
+    buf.resize(n, fill);
+    buf
+}
+
+/// Marks a run that is no core pixel's.
+const NO_RUN: u32 = u32::MAX;
 
 /// The whole organized DBSCAN on a grid, with the band sweeps of `kernels`.
-fn run_grid<E: PairEps, K: Kernels>(g: &Grid, eps: E, mu: usize, kernels: K, bands: bool) -> Dbscan {
-    let size = g.w * g.h;
+fn run_grid<E: PairEps, K: Kernels>(
+    g: &Grid,
+    eps: E,
+    mu: usize,
+    kernels: K,
+    bands: bool,
+    scratch: &mut Scratch,
+) -> Dbscan {
+    let size = g.size();
     let phases = regions(g.h, g.cv, bands || size >= PARALLEL_PIXELS);
-    // Pass 1: neighbour counts.
-    let (mut fwd, mut bwd) = (vec![0u32; size], vec![0u32; size]);
+    // Pass 1: hit bits of each pixel's forward partners, and counts from its backward ones.
+    let bits = refill(&mut scratch.bits, (size + TAIL) * g.words, 0);
+    let counts = refill(&mut scratch.counts, size + TAIL, 0);
     for phase in &phases {
-        let fw = carve(&mut fwd, g.w, phase.iter().map(|&(f, _, l)| (f, l)));
-        let bw = carve(&mut bwd, g.w, phase.iter().map(|&(f, _, l)| (f, l)));
+        let bw = carve(bits, g.stride * g.words, phase.iter().map(|&(f, e, _)| (f, e)));
+        let cw = carve(counts, g.stride, phase.iter().map(|&(f, _, l)| (f, l)));
         phase
             .par_iter()
-            .zip(fw)
             .zip(bw)
-            .for_each(|((&(f, e, _), fw), bw)| kernels.count(g, eps, (f, e), fw, bw));
+            .zip(cw)
+            .for_each(|((&(f, e, _), bw), cw)| kernels.count(g, eps, (f, e), bw, cw));
+    }
+    if K::COUNTS_BACKWARD {
+        // Every band at once: each writes its own rows only, and reads hit words only.
+        let mut bands: Vec<(usize, usize)> = phases.iter().flatten().map(|&(f, e, _)| (f, e)).collect();
+        bands.sort_unstable();
+        let cw = carve(&mut *counts, g.stride, bands.iter().copied());
+        bands
+            .par_iter()
+            .zip(cw)
+            .for_each(|(&rows, cw)| kernels.count_backward(g, rows, bits, cw));
     }
     for &(l, win) in &g.wide {
         let far = g
             .far_window(l, win)
             .filter(|&q| g.d2(l, q) <= eps.eps2(g.zs[l], g.zs[q]))
             .count();
-        fwd[l] += far as u32;
+        counts[l] += far as u32;
     }
-    let mut core = vec![0u32; size];
+    let bits: &[u64] = bits;
+    let core = refill(&mut scratch.core, size + TAIL, 0);
     // Per row, the core columns lie in `lo..hi` (`lo >= hi`: none).
     let mut core_spans = vec![(usize::MAX, 0); g.h];
-    for &l in &g.at {
-        let l = l as usize;
-        if 1 + fwd[l] as usize + bwd[l] as usize >= mu {
-            core[l] = 1;
-            let (c, span) = (l % g.w, &mut core_spans[l / g.w]);
-            *span = (span.0.min(c), span.1.max(c + 1));
+    // Runs: maximal row segments of core pixels whose horizontal neighbours are within ε (bit 0
+    // is the offset (1, 0)). They are connected, so the union-find works on runs, not pixels.
+    // Each pixel's run replaces its count (read first); the pixel before is done by then.
+    let runs = counts;
+    let mut run_count = 0u32;
+    for (r, span) in core_spans.iter_mut().enumerate() {
+        let row_start = r * g.stride;
+        for &l in &g.at[g.row_at[r]..g.row_at[r + 1]] {
+            let l = l as usize;
+            let forward: u32 = bits[l * g.words..(l + 1) * g.words]
+                .iter()
+                .map(|w| w.count_ones())
+                .sum();
+            if 1 + (runs[l] + forward) as usize >= mu {
+                core[l] = 1;
+                let c = l - row_start;
+                *span = (span.0.min(c), span.1.max(c + 1));
+                runs[l] = if g.cu >= 1 && core[l - 1] != 0 && bits[(l - 1) * g.words] & 1 != 0 {
+                    runs[l - 1]
+                } else {
+                    run_count += 1;
+                    run_count - 1
+                };
+            } else {
+                runs[l] = NO_RUN;
+            }
         }
     }
-    drop((fwd, bwd));
     // Pass 2: links between core neighbours, nearest core neighbour of the others.
-    let sets = MinRootSets::new(size);
-    let (mut ad, mut aj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
-    let (mut bd, mut bj) = (vec![f32::INFINITY; size], vec![u32::MAX; size]);
+    let sets = MinRootSets::new(run_count as usize);
+    let core: &[u8] = core;
+    let cand = refill(&mut scratch.cand, size + TAIL, u64::MAX);
     {
         let x = LinkInputs {
             g,
-            core: &core,
+            bits,
+            core,
             core_spans: &core_spans,
+            runs,
             sets: &sets,
         };
         for phase in &phases {
-            let rows = || phase.iter().map(|&(f, _, l)| (f, l));
-            let (ad, aj) = (carve(&mut ad, g.w, rows()), carve(&mut aj, g.w, rows()));
-            let (bd, bj) = (carve(&mut bd, g.w, rows()), carve(&mut bj, g.w, rows()));
+            let cw = carve(&mut *cand, g.stride, phase.iter().map(|&(f, _, l)| (f, l)));
             phase
                 .par_iter()
-                .zip(ad.into_par_iter().zip(aj))
-                .zip(bd.into_par_iter().zip(bj))
-                .for_each(|((&(f, e, _), a), b)| kernels.link(&x, eps, (f, e), a, b));
+                .zip(cw)
+                .for_each(|(&(f, e, _), cw)| kernels.link(&x, eps, (f, e), cw));
         }
     }
     for &(l, win) in &g.wide {
@@ -937,39 +1184,37 @@ fn run_grid<E: PairEps, K: Kernels>(g: &Grid, eps: E, mu: usize, kernels: K, ban
             let d2 = g.d2(l, q);
             if d2 <= eps.eps2(g.zs[l], g.zs[q]) {
                 if core[l] != 0 {
-                    sets.union(l as u32, q as u32);
+                    sets.union(runs[l], runs[q]);
                 } else {
-                    offer(&mut ad[l], &mut aj[l], d2, q as u32);
+                    offer_key(&mut cand[l], d2, q);
                 }
             }
         }
     }
-    // Labels: roots are the lowest buffer index of their set, and buffer order is selection
-    // order, so meeting roots in order numbers clusters by their lowest core point.
+    // Labels: clusters are numbered as their first core point is met in selection order, which
+    // is buffer order.
     let n = g.at.len();
     let mut labels = vec![Dbscan::NOISE; n];
     let mut is_core = vec![false; n];
     let mut cluster_sizes = Vec::new();
+    let mut run_label = vec![Dbscan::NOISE; run_count as usize];
     for (k, &l) in g.at.iter().enumerate() {
-        if core[l as usize] != 0 {
+        let l = l as usize;
+        if core[l] != 0 {
             is_core[k] = true;
-            let root = sets.find(l);
-            labels[k] = if root == l {
+            let root = sets.find(runs[l]) as usize;
+            if run_label[root] == Dbscan::NOISE {
+                run_label[root] = cluster_sizes.len() as u32;
                 cluster_sizes.push(0);
-                (cluster_sizes.len() - 1) as u32
-            } else {
-                labels[g.index[root as usize] as usize]
-            };
+            }
+            labels[k] = run_label[root];
         }
     }
     for (k, &l) in g.at.iter().enumerate() {
         let l = l as usize;
-        if core[l] == 0 {
-            let (mut d, mut j) = (ad[l], aj[l]);
-            offer(&mut d, &mut j, bd[l], bj[l]);
-            if j != u32::MAX {
-                labels[k] = labels[g.index[j as usize] as usize];
-            }
+        if core[l] == 0 && cand[l] != u64::MAX {
+            let j = (cand[l] & 0xFFFF_FFFF) as usize;
+            labels[k] = run_label[sets.find(runs[j]) as usize];
         }
         if labels[k] != Dbscan::NOISE {
             cluster_sizes[labels[k] as usize] += 1;
@@ -982,16 +1227,44 @@ fn run_grid<E: PairEps, K: Kernels>(g: &Grid, eps: E, mu: usize, kernels: K, ban
     }
 }
 
+/// An instruction set for the band sweeps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Tier {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Tier {
+    /// The sets this CPU can run, widest first.
+    fn available() -> Vec<Self> {
+        let mut out = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if Avx512::detect().is_some() {
+                out.push(Self::Avx512);
+            }
+            if Avx2::detect().is_some() {
+                out.push(Self::Avx2);
+            }
+        }
+        out.push(Self::Baseline);
+        out
+    }
+}
+
 /// How [`organized`] runs (tests force the paths a small input would not take).
 #[derive(Clone, Copy, Default)]
 struct Paths {
-    /// The baseline instruction set even where AVX2 is there.
-    baseline: bool,
+    /// This instruction set rather than the widest the CPU has (it must be available).
+    tier: Option<Tier>,
     /// Bands of rows on rayon's pool even for a small grid.
     bands: bool,
 }
 
-/// [`run_grid`] with the widest instruction set this CPU has (unless `paths.baseline`).
+/// [`run_grid`] with the widest instruction set this CPU has (or `paths.tier`).
 fn run_grid_dispatch<E: PairEps>(
     cloud: &OrganizedCloud,
     sel: &Selection,
@@ -999,12 +1272,30 @@ fn run_grid_dispatch<E: PairEps>(
     eps: E,
     paths: Paths,
 ) -> Dbscan {
-    let g = Grid::new(cloud, sel, &params.eps);
-    #[cfg(target_arch = "x86_64")]
-    if let Some(k) = Avx2::detect().filter(|_| !paths.baseline) {
-        return run_grid(&g, eps, params.min_points, k, paths.bands);
-    }
-    run_grid(&g, eps, params.min_points, Baseline, paths.bands)
+    let mut scratch = SCRATCH.with(std::cell::Cell::take);
+    let tier = paths.tier.unwrap_or_else(|| Tier::available()[0]);
+    let cap = match tier {
+        // The AVX-512 sweeps take one hit word per pixel: at most `5 + 5 · 11 = 60` offsets.
+        #[cfg(target_arch = "x86_64")]
+        Tier::Avx512 => AVX512_CAP,
+        _ => CAP,
+    };
+    let g = Grid::new(cloud, sel, &params.eps, cap, std::mem::take(&mut scratch.zs));
+    let (mu, bands) = (params.min_points, paths.bands);
+    let s = &mut scratch;
+    let out = match tier {
+        // The AVX-512 sweeps take one hit word per pixel (at most 64 offsets).
+        #[cfg(target_arch = "x86_64")]
+        Tier::Avx512 if g.words == 1 && Avx512::detect().is_some() => {
+            run_grid(&g, eps, mu, Avx512(()), bands, s)
+        }
+        #[cfg(target_arch = "x86_64")]
+        Tier::Avx2 | Tier::Avx512 if Avx2::detect().is_some() => run_grid(&g, eps, mu, Avx2(()), bands, s),
+        _ => run_grid(&g, eps, mu, Baseline, bands, s),
+    };
+    scratch.zs = g.zs;
+    SCRATCH.with(|cell| cell.set(scratch));
+    out
 }
 
 /// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
@@ -1151,28 +1442,21 @@ mod tests {
             let fast = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
             let slow = dbscan_brute_force(&sel.points(&cloud), &params).expect("valid test input");
             assert_eq!(fast, slow, "seed {seed}, {params:?}");
-            // The other builds and schedules of the kernels too (the default is AVX2 where the
-            // CPU has it, and one band for grids this small).
-            for baseline in [false, true] {
-                let paths = Paths {
-                    baseline,
-                    bands: true,
-                };
-                assert_eq!(
-                    organized(&cloud, &sel, &params, paths),
-                    slow,
-                    "bands, seed {seed}"
-                );
+            // Every instruction set this CPU has, with and without bands (grids this small run
+            // on one band by default).
+            for tier in Tier::available() {
+                for bands in [false, true] {
+                    let paths = Paths {
+                        tier: Some(tier),
+                        bands,
+                    };
+                    assert_eq!(
+                        organized(&cloud, &sel, &params, paths),
+                        slow,
+                        "{tier:?}, bands {bands}, seed {seed}"
+                    );
+                }
             }
-            let paths = Paths {
-                baseline: true,
-                bands: false,
-            };
-            assert_eq!(
-                organized(&cloud, &sel, &params, paths),
-                slow,
-                "baseline, seed {seed}"
-            );
         }
     }
 
@@ -1180,7 +1464,10 @@ mod tests {
     fn random_scenes_exercise_cores_borders_and_several_clusters() {
         // Guard against the equality test passing on trivial results.
         // Guard too that points wider than the stencil (searched on their own) occur.
+        // And stencils of two hit words (the portable sweeps only), and AVX-512 stencils (one
+        // word) with wide points.
         let (mut borders, mut multi, mut noise, mut wide) = (0, 0, 0, 0);
+        let (mut two_words, mut one_word_stencils) = (0, 0);
         for seed in 0..24u64 {
             let cloud = random_cloud(seed, 48 + (seed as u32 % 5) * 7, 40 + (seed as u32 % 3) * 5);
             let mut rng = SplitMix64::new(seed, 2);
@@ -1188,7 +1475,14 @@ mod tests {
             let sel = cloud.select_where(|_, _| unit(&mut rng) < keep_ratio);
             let params = random_params(&mut rng, cloud.intrinsics());
             let r = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
-            wide += usize::from(!Grid::new(&cloud, &sel, &params.eps).wide.is_empty());
+            let g = Grid::new(&cloud, &sel, &params.eps, CAP, Vec::new());
+            wide += usize::from(!g.wide.is_empty());
+            two_words += usize::from(g.words == 2);
+            #[cfg(target_arch = "x86_64")]
+            {
+                let g = Grid::new(&cloud, &sel, &params.eps, AVX512_CAP, Vec::new());
+                one_word_stencils += usize::from(g.offsets.len() > 8 && !g.wide.is_empty());
+            }
             borders += r
                 .labels
                 .iter()
@@ -1201,6 +1495,10 @@ mod tests {
         assert!(
             borders > 100 && multi > 3 && noise > 100 && wide > 3,
             "{borders} {multi} {noise} {wide}"
+        );
+        assert!(
+            two_words > 2 && one_word_stencils > 2,
+            "{two_words} {one_word_stencils}"
         );
     }
 
