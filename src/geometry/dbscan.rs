@@ -27,6 +27,11 @@
 //! integers, the floor of that bound is a window half-width that misses nothing. The same holds
 //! for rows with `fy, cy`. When `Z <= R` the whole selection's bounding rectangle is searched.
 //!
+//! Both offsets together obey a tighter, elliptical bound: with `M = [[Z, 0, -X], [0, Z, -Y]]`,
+//! `(Δu / fx, Δv / fy) = M δ / (Z (Z + δz))`, and `M Mᵀ` has the eigenvalues `Z²` and `|p|²`, so
+//! `(Δu / fx)² + (Δv / fy)² <= (R · |p| / (Z (Z - R)))²`. The stencil (below) uses it to cut the
+//! box's corners.
+//!
 //! `R` is the largest distance a neighbour of `p` can have: `ε` for a fixed ε; for the adaptive ε,
 //! a neighbour `q` has `z_q <= Z + d` and `d <= max(ε0, slope · z_q)`, so either `d <= ε0` or
 //! `d <= slope (Z + d)`, i.e. `d <= slope · Z / (1 - slope)` (`slope < 1`; otherwise the whole
@@ -36,13 +41,15 @@
 //!
 //! # The stencil
 //! Rather than scanning each point's own window, the search tests pixel pairs by **offset**: let
-//! `cu, cv` be the largest window half-sizes over the selection, capped (at 7 pixels, 5 for the
-//! AVX-512 sweeps) where a smaller box plus the "wide" points below is estimated to cost less.
-//! Every offset `(du, dv)` of the forward half of the `(2 cu + 1) x (2 cv + 1)` box (after the
-//! centre in row-major order) is tested for each pixel `a` against `a + (du, dv)`. Each pair at a
-//! box offset is thus tested exactly once, whatever the windows; a pair within ε further apart
-//! lies in both points' windows (the bound above), so both are "wide" (window beyond the box) and
-//! each wide point tests the part of its own window outside the box on its own.
+//! `c` be a box half-size (at most 7 pixels, and at most 64 offsets for the AVX-512 sweeps, 128
+//! for the others), chosen by an estimate of the work, and `S` the largest elliptical bound of
+//! the points whose windows fit the `(2 c + 1)²` box. The stencil is the offsets of that box
+//! within the ellipse `(du / fx)² + (dv / fy)² <= S²`; its forward half (after the centre in
+//! row-major order) is tested for each pixel `a` against `a + (du, dv)`. Each pair at a stencil
+//! offset is thus tested exactly once, whatever the windows. A pair within ε at another offset
+//! lies in both points' windows and ellipses (the bounds above), so both points have windows
+//! beyond the box (any point whose window fits has its ellipse within `S`): they are "wide", and
+//! each wide point tests the part of its own window outside the stencil on its own.
 //!
 //! The grid stores depths only (NaN where nothing is selected, so no test passes there): a point
 //! is `(z · ray_x[u], z · ray_y[v], z)`, exactly as [`OrganizedCloud::from_depth`] computes it.
@@ -474,9 +481,6 @@ impl PairEps for AdaptiveEps {
 /// own beyond the stencil (see [`Grid`]). At `c = 7` the forward half of the box has
 /// `7 + 7 · 15 = 112` offsets: two words of hit bits per pixel.
 const CAP: usize = 7;
-/// [`CAP`] for the AVX-512 sweeps, whose stencil fits one hit word.
-#[cfg(target_arch = "x86_64")]
-const AVX512_CAP: usize = 5;
 /// Buffer columns of padding on each side of the rectangle: a run's partners lie at most `CAP`
 /// columns beyond it, and the link pass also reads the column before each run and its partners.
 const PAD: usize = CAP + 1;
@@ -485,6 +489,36 @@ const WORD: usize = 64;
 /// Spare elements past the grid in every buffer, so that 16-lane loads at any pixel and its
 /// partners stay inside the allocation.
 const TAIL: usize = 32;
+
+/// The stencil: pixel offsets `(du, dv)` with `|du| <= cu`, `|dv| <= cv` and
+/// `(du / fx)² + (dv / fy)² <= s2` (the ellipse bound of the module docs), except `(0, 0)`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Stencil {
+    cu: usize,
+    cv: usize,
+    s2: f64,
+    fx: f64,
+    fy: f64,
+}
+
+impl Stencil {
+    /// Whether the offset `(±du, ±dv)` is in the stencil (or the centre).
+    #[inline(always)]
+    fn holds(&self, du: usize, dv: usize) -> bool {
+        let (a, b) = (du as f64 / self.fx, dv as f64 / self.fy);
+        du <= self.cu && dv <= self.cv && a * a + b * b <= self.s2
+    }
+
+    /// The forward half, row offset increasing, then column offset: `(1, 0)` first when held.
+    fn offsets(&self) -> Vec<(isize, usize)> {
+        let cu = self.cu as isize;
+        (1..=cu)
+            .map(|du| (du, 0))
+            .chain((1..=self.cv).flat_map(|dv| (-cu..=cu).map(move |du| (du, dv))))
+            .filter(|&(du, dv)| self.holds(du.unsigned_abs(), dv))
+            .collect()
+    }
+}
 
 /// The selection laid out on its bounding rectangle (`w` x `h` pixels) in buffers of `stride`
 /// columns (the rectangle with [`PAD`] columns either side, row-major, so buffer order is
@@ -514,9 +548,11 @@ struct Grid {
     row_at: Vec<usize>,
     /// Per row, the selected pixels lie in buffer columns `lo..hi` (`(0, 0)`: none).
     spans: Vec<(usize, usize)>,
-    /// Stencil offsets `(column offset, row offset)`, row offset increasing; `(1, 0)` first when
-    /// `cu >= 1`.
+    /// The stencil, and its forward offsets `(column offset, row offset)`, row offset increasing.
+    stencil: Stencil,
     offsets: Vec<(isize, usize)>,
+    /// Whether the first offset is `(1, 0)`, whose hit bit (bit 0) joins a run.
+    row_bit: bool,
     /// Words of hit bits per pixel: one bit per stencil offset, at least one word.
     words: usize,
     /// Wide points: buffer index and window `[c0, c1, r0, r1]` in buffer columns and rows.
@@ -526,8 +562,7 @@ struct Grid {
 impl Grid {
     /// The grid of `sel`, its depths written into `zs` (a reused buffer, resized here).
     #[inline(always)]
-    fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps, cap: usize, zs: Vec<f32>) -> Self {
-        debug_assert!(cap <= CAP);
+    fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps, max_offsets: usize, zs: Vec<f32>) -> Self {
         let width = cloud.width();
         let k = cloud.intrinsics();
         // Selection indices increase, so rows are met in order: no division per point.
@@ -571,7 +606,9 @@ impl Grid {
             at: Vec::with_capacity(sel.len()),
             row_at: vec![0; h + 1],
             spans: vec![(usize::MAX, 0); h],
+            stencil: Stencil::default(),
             offsets: Vec::new(),
+            row_bit: false,
             words: 1,
             wide: Vec::new(),
         };
@@ -598,8 +635,13 @@ impl Grid {
             if p.z.to_bits() != last.0.to_bits() {
                 last = (p.z, window_scale(p.z, eps.reach(p.z)));
             }
-            let radius = last.1.map(|t| radius_from_scale(col_factor[c], row_factor[r], t));
-            if let Some((ru, rv)) = radius {
+            let radius = last.1.map(|t| {
+                let (ru, rv) = radius_from_scale(col_factor[c], row_factor[r], t);
+                // The ellipse bound (module docs): `t · |p| / z`, with `|p| / z` from the rays.
+                let (ax, ay) = (f64::from(g.rx[PAD + c]), f64::from(g.ry[r]));
+                (ru, rv, t * (1.0 + ax * ax + ay * ay).sqrt())
+            });
+            if let Some((ru, rv, _)) = radius {
                 g.cu = g.cu.max(ru as usize);
                 g.cv = g.cv.max(rv as usize);
             }
@@ -616,37 +658,56 @@ impl Grid {
         // The box half-size `c` (at most the largest radius: offsets past it meet no pair; and
         // past the rectangle) that minimises the estimated work: every stencil offset sweeps the
         // selected row spans twice; a wide point is searched on its own (scalar, about
-        // `WIDE_COST` times a vector lane per pixel) over its window.
+        // `WIDE_COST` times a vector lane per pixel) over its window. Points whose box fits
+        // `c` also have their ellipse in the largest of theirs, which cuts the box's corners.
         const WIDE_COST: usize = 16;
         let mut wide_area = [0usize; CAP + 2];
+        let mut ellipse = [0.0f64; CAP + 2];
         for radius in &radii {
             let (bucket, area) = match *radius {
-                Some((ru, rv)) => {
+                Some((ru, rv, e)) => {
                     let (ru, rv) = (ru as usize, rv as usize);
-                    (ru.max(rv).min(CAP + 1), ((2 * ru + 1) * (2 * rv + 1)).min(w * h))
+                    let bucket = ru.max(rv).min(CAP + 1);
+                    ellipse[bucket] = ellipse[bucket].max(e);
+                    (bucket, ((2 * ru + 1) * (2 * rv + 1)).min(w * h))
                 }
                 None => (CAP + 1, w * h),
             };
             wide_area[bucket] += area;
         }
+        for b in 1..ellipse.len() {
+            ellipse[b] = ellipse[b].max(ellipse[b - 1]);
+        }
         let swept: usize = g.spans.iter().map(|&(lo, hi)| hi - lo).sum();
         let (max_u, max_v) = (g.cu.min(w - 1), g.cv.min(h - 1));
-        let best = (0..=cap)
-            .map(|c| {
-                let (cu, cv) = (c.min(max_u), c.min(max_v));
-                let offsets = cu + cv * (2 * cu + 1);
+        let best = (0..=CAP)
+            .filter_map(|c| {
+                let stencil = Stencil {
+                    cu: c.min(max_u),
+                    cv: c.min(max_v),
+                    s2: ellipse[c] * ellipse[c],
+                    fx: k.fx,
+                    fy: k.fy,
+                };
+                let offsets = stencil.offsets().len();
                 let wide: usize = wide_area[c + 1..].iter().sum();
-                (offsets * swept + WIDE_COST * wide, c)
+                (offsets <= max_offsets).then_some((offsets * swept + WIDE_COST * wide, c))
             })
             .min()
             .map_or(0, |(_, c)| c);
-        g.cu = best.min(max_u);
-        g.cv = best.min(max_v);
+        g.stencil = Stencil {
+            cu: best.min(max_u),
+            cv: best.min(max_v),
+            s2: ellipse[best] * ellipse[best],
+            fx: k.fx,
+            fy: k.fy,
+        };
+        (g.cu, g.cv) = (g.stencil.cu, g.stencil.cv);
         for (&l, radius) in g.at.iter().zip(&radii) {
             let (c, r) = (l as usize % stride, l as usize / stride);
             let win = match *radius {
-                Some((ru, rv)) if ru as usize <= g.cu && rv as usize <= g.cv => continue,
-                Some((ru, rv)) => [
+                Some((ru, rv, _)) if ru as usize <= best && rv as usize <= best => continue,
+                Some((ru, rv, _)) => [
                     c.saturating_sub(ru as usize).max(PAD),
                     c.saturating_add(ru as usize).min(PAD + w - 1),
                     r.saturating_sub(rv as usize),
@@ -656,11 +717,8 @@ impl Grid {
             };
             g.wide.push((l as usize, win));
         }
-        let (cu, cv) = (g.cu as isize, g.cv);
-        g.offsets = (1..=cu)
-            .map(|du| (du, 0))
-            .chain((1..=cv).flat_map(|dv| (-cu..=cu).map(move |du| (du, dv))))
-            .collect();
+        g.offsets = g.stencil.offsets();
+        g.row_bit = g.offsets.first() == Some(&(1, 0));
         g.words = g.offsets.len().div_ceil(WORD).max(1);
         g
     }
@@ -695,7 +753,7 @@ impl Grid {
         let [c0, c1, r0, r1] = win;
         (r0..=r1).flat_map(move |row| {
             (c0..=c1)
-                .filter(move |&col| col.abs_diff(c) > self.cu || row.abs_diff(r) > self.cv)
+                .filter(move |&col| !self.stencil.holds(col.abs_diff(c), row.abs_diff(r)))
                 .map(move |col| row * self.stride + col)
         })
     }
@@ -1144,7 +1202,7 @@ fn run_grid<E: PairEps, K: Kernels>(
                 core[l] = 1;
                 let c = l - row_start;
                 *span = (span.0.min(c), span.1.max(c + 1));
-                runs[l] = if g.cu >= 1 && core[l - 1] != 0 && bits[(l - 1) * g.words] & 1 != 0 {
+                runs[l] = if g.row_bit && core[l - 1] != 0 && bits[(l - 1) * g.words] & 1 != 0 {
                     runs[l - 1]
                 } else {
                     run_count += 1;
@@ -1274,13 +1332,19 @@ fn run_grid_dispatch<E: PairEps>(
 ) -> Dbscan {
     let mut scratch = SCRATCH.with(std::cell::Cell::take);
     let tier = paths.tier.unwrap_or_else(|| Tier::available()[0]);
-    let cap = match tier {
-        // The AVX-512 sweeps take one hit word per pixel: at most `5 + 5 · 11 = 60` offsets.
+    let max_offsets = match tier {
+        // The AVX-512 sweeps take one hit word per pixel.
         #[cfg(target_arch = "x86_64")]
-        Tier::Avx512 => AVX512_CAP,
-        _ => CAP,
+        Tier::Avx512 => WORD,
+        _ => 2 * WORD,
     };
-    let g = Grid::new(cloud, sel, &params.eps, cap, std::mem::take(&mut scratch.zs));
+    let g = Grid::new(
+        cloud,
+        sel,
+        &params.eps,
+        max_offsets,
+        std::mem::take(&mut scratch.zs),
+    );
     let (mu, bands) = (params.min_points, paths.bands);
     let s = &mut scratch;
     let out = match tier {
@@ -1475,12 +1539,12 @@ mod tests {
             let sel = cloud.select_where(|_, _| unit(&mut rng) < keep_ratio);
             let params = random_params(&mut rng, cloud.intrinsics());
             let r = dbscan_organized(&cloud, &sel, &params).expect("valid test input");
-            let g = Grid::new(&cloud, &sel, &params.eps, CAP, Vec::new());
+            let g = Grid::new(&cloud, &sel, &params.eps, 2 * WORD, Vec::new());
             wide += usize::from(!g.wide.is_empty());
             two_words += usize::from(g.words == 2);
             #[cfg(target_arch = "x86_64")]
             {
-                let g = Grid::new(&cloud, &sel, &params.eps, AVX512_CAP, Vec::new());
+                let g = Grid::new(&cloud, &sel, &params.eps, WORD, Vec::new());
                 one_word_stencils += usize::from(g.offsets.len() > 8 && !g.wide.is_empty());
             }
             borders += r
@@ -1524,6 +1588,13 @@ mod tests {
                     let (ub, vb) = (ib % 64, ib / 64);
                     if let Some((ru, rv)) = win {
                         assert!(ua.abs_diff(ub) <= ru && va.abs_diff(vb) <= rv, "seed {seed}");
+                    }
+                    if let Some(t) = window_scale(pts[a].z, reach) {
+                        let (ax, ay) = (f64::from(pts[a].x / pts[a].z), f64::from(pts[a].y / pts[a].z));
+                        let s = t * (1.0 + ax * ax + ay * ay).sqrt();
+                        let du = (f64::from(ua) - f64::from(ub)) / k.fx;
+                        let dv = (f64::from(va) - f64::from(vb)) / k.fy;
+                        assert!(du * du + dv * dv <= s * s, "seed {seed}: ellipse");
                     }
                 }
             }
