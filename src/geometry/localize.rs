@@ -102,10 +102,20 @@ pub fn localize_instances(
     masks: &[&Mask],
     params: &LocalizeParams,
 ) -> Vec<Result<InstanceLocalization, GeometryError>> {
-    masks
+    // Largest masks first (by rectangle: the work follows it), so that the small ones fill in
+    // around them on the pool's threads.
+    let mut order: Vec<usize> = (0..masks.len()).collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(masks[k].roi.w as usize * masks[k].roi.h as usize));
+    let mut out: Vec<Option<Result<InstanceLocalization, GeometryError>>> =
+        (0..masks.len()).map(|_| None).collect();
+    let done: Vec<_> = order
         .par_iter()
-        .map(|m| localize_instance(cloud, m, params))
-        .collect()
+        .map(|&k| (k, localize_instance(cloud, masks[k], params)))
+        .collect();
+    for (k, r) in done {
+        out[k] = Some(r);
+    }
+    out.into_iter().flatten().collect()
 }
 
 /// The whole seed-1 localization of one frame: deprojection (formula 1), then
