@@ -613,7 +613,16 @@ impl Grid {
             wide: Vec::new(),
         };
         let pts = cloud.points();
-        let mut radii = Vec::with_capacity(sel.len());
+        // Per point only its bucket: the larger window half-size, capped at `CAP + 1`
+        // (`NO_BOUND` without a bound). The exact windows are worked out for wide points only.
+        let mut buckets: Vec<u8> = Vec::with_capacity(sel.len());
+        let mut ellipse = [0.0f64; CAP + 2];
+        let (mut max_pu, mut max_pv) = (0.0f64, 0.0f64);
+        // `|p| / z` of the ellipse bound is at most this per row (largest column ray): an upper
+        // bound keeps the stencil valid and saves a square root per point.
+        let ray2 = |ray: f32| f64::from(ray) * f64::from(ray);
+        let max_rx2 = ray2(g.rx[PAD]).max(ray2(g.rx[PAD + w - 1]));
+        let row_norm: Vec<f64> = g.ry.iter().map(|&ry| (1.0 + max_rx2 + ray2(ry)).sqrt()).collect();
         let mut row = (y0, y0 * width);
         // Neighbouring pixels often share a depth (it is quantised): reuse its window scale.
         let mut last = (f32::NAN, None);
@@ -635,18 +644,21 @@ impl Grid {
             if p.z.to_bits() != last.0.to_bits() {
                 last = (p.z, window_scale(p.z, eps.reach(p.z)));
             }
-            let radius = last.1.map(|t| {
-                let (ru, rv) = radius_from_scale(col_factor[c], row_factor[r], t);
-                // The ellipse bound (module docs): `t · |p| / z`, with `|p| / z` from the rays.
-                let (ax, ay) = (f64::from(g.rx[PAD + c]), f64::from(g.ry[r]));
-                (ru, rv, t * (1.0 + ax * ax + ay * ay).sqrt())
-            });
-            if let Some((ru, rv, _)) = radius {
-                g.cu = g.cu.max(ru as usize);
-                g.cv = g.cv.max(rv as usize);
-            }
-            radii.push(radius);
+            let bucket = match last.1 {
+                Some(t) => {
+                    // The floors of these are the window half-sizes (`radius_from_scale`).
+                    let (pu, pv) = (col_factor[c] * t, row_factor[r] * t);
+                    (max_pu, max_pv) = (max_pu.max(pu), max_pv.max(pv));
+                    let bucket = pu.max(pv).min((CAP + 1) as f64) as usize;
+                    ellipse[bucket] = ellipse[bucket].max(t * row_norm[r]);
+                    bucket as u8
+                }
+                None => NO_BOUND,
+            };
+            buckets.push(bucket);
         }
+        // Floors of the largest products: the largest half-sizes (the cast saturates).
+        (g.cu, g.cv) = (max_pu as usize, max_pv as usize);
         for r in 1..=h {
             g.row_at[r] = g.row_at[r].max(g.row_at[r - 1]);
         }
@@ -661,19 +673,18 @@ impl Grid {
         // `WIDE_COST` times a vector lane per pixel) over its window. Points whose box fits
         // `c` also have their ellipse in the largest of theirs, which cuts the box's corners.
         const WIDE_COST: usize = 16;
+        // Wide work per bucket, from the bucket's square window (an estimate).
         let mut wide_area = [0usize; CAP + 2];
-        let mut ellipse = [0.0f64; CAP + 2];
-        for radius in &radii {
-            let (bucket, area) = match *radius {
-                Some((ru, rv, e)) => {
-                    let (ru, rv) = (ru as usize, rv as usize);
-                    let bucket = ru.max(rv).min(CAP + 1);
-                    ellipse[bucket] = ellipse[bucket].max(e);
-                    (bucket, ((2 * ru + 1) * (2 * rv + 1)).min(w * h))
-                }
-                None => (CAP + 1, w * h),
+        for &b in &buckets {
+            let (b, area) = if b == NO_BOUND {
+                (CAP + 1, w * h)
+            } else {
+                (
+                    usize::from(b),
+                    ((2 * usize::from(b) + 1) * (2 * usize::from(b) + 1)).min(w * h),
+                )
             };
-            wide_area[bucket] += area;
+            wide_area[b] += area;
         }
         for b in 1..ellipse.len() {
             ellipse[b] = ellipse[b].max(ellipse[b - 1]);
@@ -703,11 +714,19 @@ impl Grid {
             fy: k.fy,
         };
         (g.cu, g.cv) = (g.stencil.cu, g.stencil.cv);
-        for (&l, radius) in g.at.iter().zip(&radii) {
-            let (c, r) = (l as usize % stride, l as usize / stride);
-            let win = match *radius {
-                Some((ru, rv, _)) if ru as usize <= best && rv as usize <= best => continue,
-                Some((ru, rv, _)) => [
+        let mut row = 0;
+        for (&l, &b) in g.at.iter().zip(&buckets) {
+            if b != NO_BOUND && usize::from(b) <= best {
+                continue;
+            }
+            while l as usize >= (row + 1) * stride {
+                row += 1;
+            }
+            let (c, r) = (l as usize - row * stride, row);
+            let radius = window_scale(g.zs[l as usize], eps.reach(g.zs[l as usize]))
+                .map(|t| radius_from_scale(col_factor[c - PAD], row_factor[r], t));
+            let win = match radius {
+                Some((ru, rv)) => [
                     c.saturating_sub(ru as usize).max(PAD),
                     c.saturating_add(ru as usize).min(PAD + w - 1),
                     r.saturating_sub(rv as usize),
@@ -1137,6 +1156,9 @@ fn refill<T: Copy>(buf: &mut Vec<T>, n: usize, fill: T) -> &mut [T] {
     buf.resize(n, fill);
     buf
 }
+
+/// The bucket of a point whose window has no bound (`z` not beyond the reach).
+const NO_BOUND: u8 = u8::MAX;
 
 /// Marks a run that is no core pixel's.
 const NO_RUN: u32 = u32::MAX;
