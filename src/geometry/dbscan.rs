@@ -647,10 +647,15 @@ impl Grid {
             let bucket = match last.1 {
                 Some(t) => {
                     // The floors of these are the window half-sizes (`radius_from_scale`).
+                    // Plain comparisons (the values are finite and positive): `f64::max` spends
+                    // instructions on NaN.
+                    let larger = |a: f64, b: f64| if a > b { a } else { b };
                     let (pu, pv) = (col_factor[c] * t, row_factor[r] * t);
-                    (max_pu, max_pv) = (max_pu.max(pu), max_pv.max(pv));
-                    let bucket = pu.max(pv).min((CAP + 1) as f64) as usize;
-                    ellipse[bucket] = ellipse[bucket].max(t * row_norm[r]);
+                    (max_pu, max_pv) = (larger(max_pu, pu), larger(max_pv, pv));
+                    let top = (CAP + 1) as f64;
+                    let m = larger(pu, pv);
+                    let bucket = (if m < top { m } else { top }) as usize;
+                    ellipse[bucket] = larger(ellipse[bucket], t * row_norm[r]);
                     bucket as u8
                 }
                 None => NO_BOUND,
