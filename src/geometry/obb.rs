@@ -21,7 +21,6 @@
 //! any convention must jump, and the box itself stays the same.
 
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vector3};
-use rayon::prelude::*;
 
 /// Most refinement rounds of [`Obb::min_volume`].
 const MAX_ROUNDS: usize = 4;
@@ -187,11 +186,10 @@ impl Obb {
         let mut axes = pca;
         let (_, mut ext, _) = fit_to_axes(points, &axes);
         for _round in 0..MAX_ROUNDS {
-            // Every axis of this round's frame is kept in turn (in parallel); the best of the
-            // three wins, the lowest `keep` on a tie.
+            // Every axis of this round's frame is kept in turn; the best of the three wins, the
+            // lowest `keep` on a tie.
             let base = axes;
             let candidates: Vec<Option<BoxFit>> = (0..3)
-                .into_par_iter()
                 .map(|keep| {
                     let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
                     let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
