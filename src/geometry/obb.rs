@@ -5,7 +5,8 @@
 //! keeps that axis, projects the points on the plane of the other two and replaces those two by
 //! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
 //! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
-//! repeat until none shrinks the volume (or, between boxes of equal volume such as flat ones,
+//! repeat (each skipping the axis the previous round kept, whose rectangle is already minimal)
+//! until none shrinks the volume (or, between boxes of equal volume such as flat ones,
 //! the surface) by more than 1e-6 (at most 4 rounds). Above 4096 points the search runs on
 //! a deterministic subset (every k-th point plus the extremes along 13 directions of the PCA
 //! frame); the final box is then fitted to all points with the axes found, and the PCA box is
@@ -19,6 +20,8 @@
 //! on the box, not on point order, so a still scene keeps its axes from frame to frame, except
 //! where two extents are nearly equal or an axis is nearly perpendicular to its reference: there
 //! any convention must jump, and the box itself stays the same.
+
+use std::borrow::Cow;
 
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vector3};
 
@@ -49,22 +52,25 @@ fn better(a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
     va < vb * (1.0 - MIN_GAIN) || (va <= vb && surface(a) < surface(b) * (1.0 - MIN_GAIN))
 }
 
-/// A candidate box: axes (columns), centre, extents along the axes, volume.
-type BoxFit = (Matrix3<f64>, Vector3<f64>, Vector3<f64>, f64);
-
-/// Axes (columns, orthonormal) and the box they give on `points`: (centre, extents, volume).
-fn fit_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
+/// Centre and extents of the box with axes `axes` (columns, orthonormal) around `points`.
+fn fit_to_axes(
+    points: impl IntoIterator<Item = Vector3<f64>>,
+    axes: &Matrix3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
     let mut lo = Vector3::repeat(f64::INFINITY);
     let mut hi = Vector3::repeat(f64::NEG_INFINITY);
     let at = axes.transpose();
     for p in points {
-        let q = at * p.coords.cast::<f64>();
+        let q = at * p;
         lo = lo.inf(&q);
         hi = hi.sup(&q);
     }
-    let ext = hi - lo;
-    let center = axes * ((lo + hi) * 0.5);
-    (center, ext, ext.x * ext.y * ext.z)
+    (axes * ((lo + hi) * 0.5), hi - lo)
+}
+
+/// [`fit_to_axes`] on f32 points.
+fn fit_f32_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    fit_to_axes(points.iter().map(|p| p.coords.cast::<f64>()), axes)
 }
 
 /// Convex hull of 2D points (counter-clockwise, no collinear vertices), Andrew's monotone chain
@@ -171,7 +177,7 @@ impl Obb {
     /// One point gives a box of zero extents at that point.
     pub fn pca(points: &[Point3<f32>]) -> Option<Self> {
         let axes = pca_axes(points)?;
-        let (center, ext, _) = fit_to_axes(points, &axes);
+        let (center, ext) = fit_f32_to_axes(points, &axes);
         Some(Self::canonical(center, axes, ext))
     }
 
@@ -180,50 +186,46 @@ impl Obb {
     pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
         let all = points;
         let pca = pca_axes(all)?;
-        let (pca_center, pca_ext, _) = fit_to_axes(all, &pca);
+        let (pca_center, pca_ext) = fit_f32_to_axes(all, &pca);
         let subset = search_subset(all, &pca);
-        let points = &subset[..];
+        let points: Vec<Vector3<f64>> = subset.iter().map(|p| p.coords.cast::<f64>()).collect();
         let mut axes = pca;
-        let (_, mut ext, _) = fit_to_axes(points, &axes);
+        let (_, mut ext) = fit_to_axes(points.iter().copied(), &axes);
+        let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+        // The axis the last round's winner kept: the other two already bound the minimal
+        // rectangle of the projection on their plane, so keeping it again gives the same box.
+        let mut kept: Option<usize> = None;
         for _round in 0..MAX_ROUNDS {
-            // Every axis of this round's frame is kept in turn; the best of the three wins, the
-            // lowest `keep` on a tie.
+            // Every other axis of this round's frame is kept in turn; the best candidate wins,
+            // the lowest `keep` on a tie.
             let base = axes;
-            let candidates: Vec<Option<BoxFit>> = (0..3)
-                .map(|keep| {
-                    let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
-                    let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
-                    let plane: Vec<Point2<f64>> = points
-                        .iter()
-                        .map(|p| {
-                            let q = p.coords.cast::<f64>();
-                            Point2::new(q.dot(&ua), q.dot(&ub))
-                        })
-                        .collect();
-                    let (d, _) = min_area_rectangle(&plane)?;
-                    let new_a = (ua * d.x + ub * d.y).normalize();
-                    let new_b = base.column(keep).cross(&new_a);
-                    let mut cand = base;
-                    cand.set_column(a, &new_a);
-                    cand.set_column(b, &new_b);
-                    let (c, e, v) = fit_to_axes(points, &cand);
-                    Some((cand, c, e, v))
-                })
-                .collect();
-            let mut best: Option<BoxFit> = None;
-            for cand in candidates.into_iter().flatten() {
-                if best.as_ref().is_none_or(|b| better(&cand.2, &b.2)) {
-                    best = Some(cand);
+            let mut best: Option<(Matrix3<f64>, Vector3<f64>, usize)> = None;
+            for keep in (0..3).filter(|&k| kept != Some(k)) {
+                let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
+                let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
+                plane.clear();
+                plane.extend(points.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))));
+                let Some((d, _)) = min_area_rectangle(&plane) else {
+                    continue;
+                };
+                let new_a = (ua * d.x + ub * d.y).normalize();
+                let new_b = base.column(keep).cross(&new_a);
+                let mut cand = base;
+                cand.set_column(a, &new_a);
+                cand.set_column(b, &new_b);
+                let (_, e) = fit_to_axes(points.iter().copied(), &cand);
+                if best.as_ref().is_none_or(|(_, b, _)| better(&e, b)) {
+                    best = Some((cand, e, keep));
                 }
             }
             match best {
-                Some((cand, _, e, _)) if better(&e, &ext) => (axes, ext) = (cand, e),
+                Some((cand, e, keep)) if better(&e, &ext) => (axes, ext, kept) = (cand, e, Some(keep)),
                 _ => break,
             }
         }
         // The axes were chosen on the subset: fit the box to every point, and keep the PCA box
         // if that is not smaller.
-        let (center, ext, _) = fit_to_axes(all, &axes);
+        let (center, ext) = fit_f32_to_axes(all, &axes);
         Some(if better(&ext, &pca_ext) {
             Self::canonical(center, axes, ext)
         } else {
@@ -287,9 +289,9 @@ impl Obb {
 /// [`SEARCH_POINTS`], else every `⌈n / SEARCH_POINTS⌉`-th point plus the extreme points along 13
 /// directions of the PCA frame (its axes, face diagonals and body diagonals, both ways), which
 /// hold the corners of a box-like cloud.
-fn search_subset(points: &[Point3<f32>], axes: &Matrix3<f64>) -> Vec<Point3<f32>> {
+fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, [Point3<f32>]> {
     if points.len() <= SEARCH_POINTS {
-        return points.to_vec();
+        return Cow::Borrowed(points);
     }
     let stride = points.len().div_ceil(SEARCH_POINTS);
     let mut out: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
@@ -329,7 +331,7 @@ fn search_subset(points: &[Point3<f32>], axes: &Matrix3<f64>) -> Vec<Point3<f32>
         }
     }
     out.extend(lo.iter().chain(&hi).map(|&(_, n)| points[n]));
-    out
+    Cow::Owned(out)
 }
 
 /// Eigenvectors of the covariance as orthonormal, right-handed columns.
