@@ -73,69 +73,82 @@ fn fit_f32_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>
     fit_to_axes(points.iter().map(|p| p.coords.cast::<f64>()), axes)
 }
 
+/// Cross product of `a - o` and `b - o`: positive when `o, a, b` turn left.
+fn cross(o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 {
+    (a - o).perp(&(b - o))
+}
+
 /// Convex hull of 2D points (counter-clockwise, no collinear vertices), Andrew's monotone chain
 /// after dropping the points strictly inside the octagon of extreme points (Akl-Toussaint).
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
     if points.len() < 3 {
         return points.to_vec();
     }
-    let dirs = [
-        Vector2::new(1.0, 0.0),
-        Vector2::new(1.0, 1.0),
-        Vector2::new(0.0, 1.0),
-        Vector2::new(-1.0, 1.0),
-        Vector2::new(-1.0, 0.0),
-        Vector2::new(-1.0, -1.0),
-        Vector2::new(0.0, -1.0),
-        Vector2::new(1.0, -1.0),
-    ];
+    // Extremes along x, x + y, y, y - x, -x, -x - y, -y, x - y (counter-clockwise), first found
+    // on ties.
+    let key = |p: &Point2<f64>| [p.x, p.x + p.y, p.y, p.y - p.x, -p.x, -p.x - p.y, -p.y, p.x - p.y];
     let mut extreme = [points[0]; 8];
+    let mut best = key(&points[0]);
+    let mut scale = 0.0f64;
     for p in points {
-        for (e, d) in extreme.iter_mut().zip(&dirs) {
-            if p.coords.dot(d) > e.coords.dot(d) {
-                *e = *p;
+        let k = key(p);
+        for i in 0..8 {
+            if k[i] > best[i] {
+                best[i] = k[i];
+                extreme[i] = *p;
             }
         }
+        scale = scale.max(p.x.abs()).max(p.y.abs());
     }
-    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| (a - o).perp(&(b - o));
+    // A point strictly inside the rectangle spanned by the diagonal extremes is strictly inside
+    // the octagon: each octagon edge runs from an axis extreme to a diagonal one (or back), and
+    // that diagonal extreme bounds the rectangle on both of the edge's outer sides.
+    let (x_lo, x_hi) = (extreme[3].x.max(extreme[5].x), extreme[1].x.min(extreme[7].x));
+    let (y_lo, y_hi) = (extreme[5].y.max(extreme[7].y), extreme[1].y.min(extreme[3].y));
     // The extremes are in counter-clockwise order; a point strictly left of every octagon edge
     // (by a margin) is inside it and cannot be a hull vertex.
-    let scale = points
-        .iter()
-        .fold(0.0f64, |m, p| m.max(p.x.abs()).max(p.y.abs()))
-        .max(1e-12);
-    let margin = 1e-9 * scale * scale;
+    let margin = 1e-9 * scale.max(1e-12) * scale.max(1e-12);
+    let mut edges = [(Point2::origin(), Vector2::zeros()); 8];
+    let mut n_edges = 0;
+    for i in 0..8 {
+        let (a, b) = (extreme[i], extreme[(i + 1) % 8]);
+        if a != b {
+            edges[n_edges] = (a, b - a);
+            n_edges += 1;
+        }
+    }
+    let edges = &edges[..n_edges];
     let mut rest: Vec<Point2<f64>> = points
         .iter()
         .filter(|p| {
-            !(0..8).all(|i| {
-                let (a, b) = (&extreme[i], &extreme[(i + 1) % 8]);
-                a == b || cross(a, b, p) > margin
-            })
+            let in_rectangle = x_lo < p.x && p.x < x_hi && y_lo < p.y && p.y < y_hi;
+            !(in_rectangle || edges.iter().all(|(a, e)| e.perp(&(*p - a)) > margin))
         })
         .copied()
         .collect();
-    rest.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    // Equal under total_cmp means equal bits, so an unstable sort gives the same order.
+    rest.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     rest.dedup();
     if rest.len() < 3 {
         return rest;
     }
+    // Lower chain left to right, then upper chain right to left.
     let mut hull: Vec<Point2<f64>> = Vec::with_capacity(rest.len() + 1);
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &Point2<f64>>> = if pass == 0 {
-            Box::new(rest.iter())
-        } else {
-            Box::new(rest.iter().rev())
-        };
-        for p in iter {
-            while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
-                hull.pop();
-            }
-            hull.push(*p);
+    let chain = |hull: &mut Vec<Point2<f64>>, start: usize, p: &Point2<f64>| {
+        while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
         }
-        hull.pop();
+        hull.push(*p);
+    };
+    for p in &rest {
+        chain(&mut hull, 0, p);
     }
+    hull.pop();
+    let start = hull.len();
+    for p in rest.iter().rev() {
+        chain(&mut hull, start, p);
+    }
+    hull.pop();
     hull
 }
 
