@@ -153,29 +153,49 @@ fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
 }
 
 /// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
+///
+/// Exact up to rounding: one side of a minimal rectangle lies on an edge of the convex hull, and
+/// every hull edge is tried, the others sides found by rotating calipers (O(h) for h hull
+/// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
+/// than three hull vertices (fewer than three distinct points, or all on a line).
 pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
     let hull = convex_hull(points);
-    if hull.len() < 3 {
+    let m = hull.len();
+    if m < 3 {
         return None;
     }
+    let next = |i: usize| if i + 1 == m { 0 } else { i + 1 };
+    // Moves caliper `j` forward while the next vertex is further along `dir` (at most once round:
+    // rounding cannot make it spin).
+    let advance = |j: &mut usize, dir: &Vector2<f64>| {
+        for _ in 0..m {
+            if (hull[next(*j)] - hull[*j]).dot(dir) > 0.0 {
+                *j = next(*j);
+            } else {
+                break;
+            }
+        }
+    };
     let mut best: Option<(Vector2<f64>, f64)> = None;
-    for i in 0..hull.len() {
-        let e = hull[(i + 1) % hull.len()] - hull[i];
-        let len = e.norm();
-        if len <= 0.0 {
-            continue;
-        }
-        let d = e / len;
+    // Calipers: furthest along the edge, furthest from it, furthest back along it. The hull is
+    // counter-clockwise and convex, so each only moves forward as the edge turns.
+    let (mut ahead, mut across, mut behind) = (1, 1, 1);
+    for i in 0..m {
+        let e = hull[next(i)] - hull[i];
+        let d = e / e.norm();
         let n = Vector2::new(-d.y, d.x);
-        let (mut lo_d, mut hi_d, mut lo_n, mut hi_n) =
-            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for p in &hull {
-            let (a, b) = (p.coords.dot(&d), p.coords.dot(&n));
-            lo_d = lo_d.min(a);
-            hi_d = hi_d.max(a);
-            lo_n = lo_n.min(b);
-            hi_n = hi_n.max(b);
+        advance(&mut ahead, &d);
+        if i == 0 {
+            across = ahead;
         }
+        advance(&mut across, &n);
+        if i == 0 {
+            behind = across;
+        }
+        advance(&mut behind, &-d);
+        let (hi_d, lo_d) = (hull[ahead].coords.dot(&d), hull[behind].coords.dot(&d));
+        let hi_n = hull[across].coords.dot(&n);
+        let lo_n = hull[i].coords.dot(&n).min(hull[next(i)].coords.dot(&n));
         let area = (hi_d - lo_d) * (hi_n - lo_n);
         if best.is_none_or(|(_, a)| area < a) {
             best = Some((d, area));
@@ -521,5 +541,135 @@ mod tests {
         let line: Vec<_> = (0..10).map(|i| Point3::new(i as f32 * 0.01, 0.0, 1.0)).collect();
         let l = Obb::min_volume(&line).expect("box");
         assert!((l.extents.x - 0.09).abs() < 1e-6 && l.extents.y < 1e-6);
+    }
+
+    /// Seeded 2D point sets of the shapes the hull and rectangle code meet: clouds in rotated
+    /// rectangles (near the frame's scale: 0.5 m off the origin, a few cm wide), disks, rings
+    /// (many hull vertices), small sets, grids (collinear points, exact ties), duplicates.
+    fn planar_sets() -> Vec<Vec<Point2<f64>>> {
+        let mut rng = SplitMix64::new(21, 0);
+        let mut u = move || f64::from(unit(&mut rng));
+        let mut sets = Vec::new();
+        for trial in 0..200 {
+            let n = [3, 4, 5, 8, 20, 100, 1000][trial % 7];
+            let (cx, cy) = (0.5 * u() - 0.25, 0.5 + 0.1 * u());
+            let (w, h) = (0.01 + 0.2 * u(), 0.001 + 0.1 * u());
+            let angle = u() * std::f64::consts::TAU;
+            let (s, c) = angle.sin_cos();
+            let shape = trial % 4;
+            let pts = (0..n)
+                .map(|_| {
+                    let (a, b) = match shape {
+                        0 => (u() - 0.5, u() - 0.5),
+                        1 | 2 => {
+                            let t = u() * std::f64::consts::TAU;
+                            let r = if shape == 1 { u().sqrt() } else { 1.0 };
+                            (0.5 * r * t.cos(), 0.5 * r * t.sin())
+                        }
+                        _ => ((u() * 6.0).floor() / 5.0 - 0.5, (u() * 4.0).floor() / 3.0 - 0.5),
+                    };
+                    let (a, b) = (a * w, b * h);
+                    Point2::new(cx + c * a - s * b, cy + s * a + c * b)
+                })
+                .collect::<Vec<_>>();
+            sets.push(pts);
+        }
+        // Duplicates, a line, a square's corners, too few points.
+        let sq = [
+            (0.0, 0.0),
+            (1.0, 0.0),
+            (1.0, 1.0),
+            (0.0, 1.0),
+            (0.5, 0.5),
+            (1.0, 0.0),
+        ];
+        sets.push(sq.iter().map(|&(x, y)| Point2::new(x, y)).collect());
+        sets.push((0..10).map(|i| Point2::new(0.1 * f64::from(i), 0.5)).collect());
+        sets.push(vec![Point2::new(0.3, 0.2); 5]);
+        sets.push(vec![Point2::new(0.3, 0.2), Point2::new(0.1, 0.0)]);
+        sets
+    }
+
+    /// Monotone chain on every point, without the octagon filter.
+    fn hull_brute_force(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+        let mut sorted = points.to_vec();
+        sorted.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+        sorted.dedup();
+        if sorted.len() < 3 {
+            return sorted;
+        }
+        let mut hull: Vec<Point2<f64>> = Vec::new();
+        for pass in 0..2 {
+            let start = hull.len();
+            let order: Vec<Point2<f64>> = if pass == 0 {
+                sorted.clone()
+            } else {
+                sorted.iter().rev().copied().collect()
+            };
+            for p in &order {
+                while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
+                {
+                    hull.pop();
+                }
+                hull.push(*p);
+            }
+            hull.pop();
+        }
+        hull
+    }
+
+    /// Every hull edge against every point: (direction of the smallest rectangle, its area).
+    fn min_area_rectangle_brute_force(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+        let hull = hull_brute_force(points);
+        if hull.len() < 3 {
+            return None;
+        }
+        (0..hull.len())
+            .map(|i| {
+                let d = (hull[(i + 1) % hull.len()] - hull[i]).normalize();
+                (d, rectangle_area(points, &d))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// Area of the rectangle around `points` with a side along unit `d`.
+    fn rectangle_area(points: &[Point2<f64>], d: &Vector2<f64>) -> f64 {
+        let n = Vector2::new(-d.y, d.x);
+        let span = |dir: &Vector2<f64>| {
+            let t = points.iter().map(|p| p.coords.dot(dir));
+            t.clone().fold(f64::NEG_INFINITY, f64::max) - t.fold(f64::INFINITY, f64::min)
+        };
+        span(d) * span(&n)
+    }
+
+    #[test]
+    fn convex_hull_matches_the_unfiltered_monotone_chain() {
+        for (k, pts) in planar_sets().iter().enumerate() {
+            let (fast, slow) = (convex_hull(pts), hull_brute_force(pts));
+            // Below three vertices (no area) the filter may drop the coincident rest.
+            if slow.len() < 3 {
+                assert!(fast.len() < 3, "set {k}");
+            } else {
+                assert_eq!(fast, slow, "set {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn min_area_rectangle_matches_every_hull_edge_brute_force() {
+        // Tolerance: 1e-12 of the area (rounding in the projections), plus 1e-18 m² for sets
+        // that are nearly flat.
+        for (k, pts) in planar_sets().iter().enumerate() {
+            let (fast, slow) = (min_area_rectangle(pts), min_area_rectangle_brute_force(pts));
+            assert_eq!(fast.is_some(), slow.is_some(), "set {k}");
+            let (Some((d, area)), Some((_, truth))) = (fast, slow) else {
+                continue;
+            };
+            let tol = 1e-12 * truth + 1e-18;
+            assert!((area - truth).abs() <= tol, "set {k}: {area} vs {truth}");
+            // The direction returned gives that area on all the points.
+            assert!((d.norm() - 1.0).abs() < 1e-12, "set {k}");
+            assert!((rectangle_area(pts, &d) - truth).abs() <= tol, "set {k}");
+        }
     }
 }
