@@ -78,84 +78,89 @@ fn cross(o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 {
     (a - o).perp(&(b - o))
 }
 
-/// Convex hull of 2D points (counter-clockwise, no collinear vertices), Andrew's monotone chain
-/// after dropping the points strictly inside the octagon of extreme points (Akl-Toussaint).
+/// Convex hull of 2D points by quickhull: counter-clockwise from the lowest of the leftmost
+/// points, no collinear vertices (a point exactly on an edge is not a vertex). Fewer than three
+/// points come back as given; identical points as one.
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
     if points.len() < 3 {
         return points.to_vec();
     }
-    // Extremes along x, x + y, y, y - x, -x, -x - y, -y, x - y (counter-clockwise), first found
-    // on ties.
-    let key = |p: &Point2<f64>| [p.x, p.x + p.y, p.y, p.y - p.x, -p.x, -p.x - p.y, -p.y, p.x - p.y];
-    let mut extreme = [points[0]; 8];
-    let mut best = key(&points[0]);
-    let mut scale = 0.0f64;
+    let lex = |a: &Point2<f64>, b: &Point2<f64>| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y));
+    let (mut first, mut last) = (points[0], points[0]);
     for p in points {
-        let k = key(p);
-        for i in 0..8 {
-            if k[i] > best[i] {
-                best[i] = k[i];
-                extreme[i] = *p;
+        if lex(p, &first).is_lt() {
+            first = *p;
+        }
+        if lex(p, &last).is_gt() {
+            last = *p;
+        }
+    }
+    if first == last {
+        return vec![first];
+    }
+    // The points below the line first -> last (the lower chain, visited first), then those
+    // above it; the ones on it are not vertices.
+    let mut work: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+    work.extend(points.iter().filter(|p| cross(&first, &last, p) < 0.0));
+    let below = work.len();
+    work.extend(points.iter().filter(|p| cross(&last, &first, p) < 0.0));
+    let mut hull = vec![first];
+    // Pending work, last first: a chain from `a` to `b` over `work[range]` (the points strictly
+    // right of a -> b), or a vertex to emit.
+    enum Task {
+        Chain(Point2<f64>, Point2<f64>, usize, usize),
+        Vertex(Point2<f64>),
+    }
+    let mut tasks = vec![
+        Task::Chain(last, first, below, work.len()),
+        Task::Vertex(last),
+        Task::Chain(first, last, 0, below),
+    ];
+    while let Some(task) = tasks.pop() {
+        let (a, b, start, end) = match task {
+            Task::Vertex(v) => {
+                hull.push(v);
+                continue;
+            }
+            Task::Chain(_, _, start, end) if start == end => continue,
+            Task::Chain(a, b, start, end) => (a, b, start, end),
+        };
+        // The point furthest right of a -> b is a vertex (on a tie the lexicographically lowest,
+        // an end of the tied run, so no collinear vertex).
+        let mut far = work[start];
+        let mut far_cross = cross(&a, &b, &far);
+        for p in &work[start + 1..end] {
+            let c = cross(&a, &b, p);
+            if c < far_cross || (c == far_cross && lex(p, &far).is_lt()) {
+                (far, far_cross) = (*p, c);
             }
         }
-        scale = scale.max(p.x.abs()).max(p.y.abs());
-    }
-    // A point strictly inside the rectangle spanned by the diagonal extremes is strictly inside
-    // the octagon: each octagon edge runs from an axis extreme to a diagonal one (or back), and
-    // that diagonal extreme bounds the rectangle on both of the edge's outer sides.
-    let (x_lo, x_hi) = (extreme[3].x.max(extreme[5].x), extreme[1].x.min(extreme[7].x));
-    let (y_lo, y_hi) = (extreme[5].y.max(extreme[7].y), extreme[1].y.min(extreme[3].y));
-    // The extremes are in counter-clockwise order; a point strictly left of every octagon edge
-    // (by a margin) is inside it and cannot be a hull vertex.
-    let margin = 1e-9 * scale.max(1e-12) * scale.max(1e-12);
-    let mut edges = [(Point2::origin(), Vector2::zeros()); 8];
-    let mut n_edges = 0;
-    for i in 0..8 {
-        let (a, b) = (extreme[i], extreme[(i + 1) % 8]);
-        if a != b {
-            edges[n_edges] = (a, b - a);
-            n_edges += 1;
+        // Three-way partition: right of a -> far, right of far -> b, inside the triangle (dropped).
+        let (mut lo, mut mid, mut hi) = (start, start, end);
+        while mid < hi {
+            let p = work[mid];
+            if cross(&a, &far, &p) < 0.0 {
+                work.swap(lo, mid);
+                lo += 1;
+                mid += 1;
+            } else if cross(&far, &b, &p) < 0.0 {
+                mid += 1;
+            } else {
+                hi -= 1;
+                work.swap(mid, hi);
+            }
         }
+        tasks.push(Task::Chain(far, b, lo, mid));
+        tasks.push(Task::Vertex(far));
+        tasks.push(Task::Chain(a, far, start, lo));
     }
-    let edges = &edges[..n_edges];
-    let mut rest: Vec<Point2<f64>> = points
-        .iter()
-        .filter(|p| {
-            let in_rectangle = x_lo < p.x && p.x < x_hi && y_lo < p.y && p.y < y_hi;
-            !(in_rectangle || edges.iter().all(|(a, e)| e.perp(&(*p - a)) > margin))
-        })
-        .copied()
-        .collect();
-    // Equal under total_cmp means equal bits, so an unstable sort gives the same order.
-    rest.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    rest.dedup();
-    if rest.len() < 3 {
-        return rest;
-    }
-    // Lower chain left to right, then upper chain right to left.
-    let mut hull: Vec<Point2<f64>> = Vec::with_capacity(rest.len() + 1);
-    let chain = |hull: &mut Vec<Point2<f64>>, start: usize, p: &Point2<f64>| {
-        while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
-            hull.pop();
-        }
-        hull.push(*p);
-    };
-    for p in &rest {
-        chain(&mut hull, 0, p);
-    }
-    hull.pop();
-    let start = hull.len();
-    for p in rest.iter().rev() {
-        chain(&mut hull, start, p);
-    }
-    hull.pop();
     hull
 }
 
 /// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
 ///
 /// Exact up to rounding: one side of a minimal rectangle lies on an edge of the convex hull, and
-/// every hull edge is tried, the others sides found by rotating calipers (O(h) for h hull
+/// every hull edge is tried, the other sides found by rotating calipers (O(h) for h hull
 /// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
 /// than three hull vertices (fewer than three distinct points, or all on a line).
 pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
