@@ -333,38 +333,37 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
     }
     let stride = points.len().div_ceil(SEARCH_POINTS);
     let mut out: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
-    let mut dirs: Vec<Vector3<f64>> = Vec::with_capacity(13);
-    for (i, j, k) in [
-        (1, 0, 0),
-        (0, 1, 0),
-        (0, 0, 1),
-        (1, 1, 0),
-        (1, -1, 0),
-        (1, 0, 1),
-        (1, 0, -1),
-    ]
-    .into_iter()
-    .chain([
-        (0, 1, 1),
-        (0, 1, -1),
-        (1, 1, 1),
-        (1, 1, -1),
-        (1, -1, 1),
-        (1, -1, -1),
-    ]) {
-        dirs.push(axes * Vector3::new(f64::from(i), f64::from(j), f64::from(k)));
-    }
-    let mut lo = vec![(f64::INFINITY, 0usize); dirs.len()];
-    let mut hi = vec![(f64::NEG_INFINITY, 0usize); dirs.len()];
+    // Each point's coordinates (a, b, c) in the PCA frame once; the 13 directions' projections
+    // are then sums: a, b, c, a ± b, a ± c, b ± c, a + b ± c, a - b ± c.
+    const DIRS: usize = 13;
+    let mut lo = [(f64::INFINITY, 0usize); DIRS];
+    let mut hi = [(f64::NEG_INFINITY, 0usize); DIRS];
+    let at = axes.transpose();
     for (n, p) in points.iter().enumerate() {
-        let q = p.coords.cast::<f64>();
-        for (m, d) in dirs.iter().enumerate() {
-            let t = q.dot(d);
-            if t < lo[m].0 {
-                lo[m] = (t, n);
+        let q = at * p.coords.cast::<f64>();
+        let (a, b, c) = (q.x, q.y, q.z);
+        let (ab, a_b) = (a + b, a - b);
+        let t = [
+            a,
+            b,
+            c,
+            ab,
+            a_b,
+            a + c,
+            a - c,
+            b + c,
+            b - c,
+            ab + c,
+            ab - c,
+            a_b + c,
+            a_b - c,
+        ];
+        for m in 0..DIRS {
+            if t[m] < lo[m].0 {
+                lo[m] = (t[m], n);
             }
-            if t > hi[m].0 {
-                hi[m] = (t, n);
+            if t[m] > hi[m].0 {
+                hi[m] = (t[m], n);
             }
         }
     }
