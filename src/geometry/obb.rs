@@ -157,13 +157,20 @@ fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
     hull
 }
 
-/// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
+/// Minimum-area rectangle of 2D points: (unit direction of its first side, area). See
+/// [`min_rectangle`].
+pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+    min_rectangle(points).map(|(d, along, across)| (d, along * across))
+}
+
+/// Minimum-area rectangle of 2D points: (unit direction of its first side, its length along
+/// that direction, its width across).
 ///
 /// Exact up to rounding: one side of a minimal rectangle lies on an edge of the convex hull, and
 /// every hull edge is tried, the other sides found by rotating calipers (O(h) for h hull
 /// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
 /// than three hull vertices (fewer than three distinct points, or all on a line).
-pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+fn min_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64, f64)> {
     let hull = convex_hull(points);
     let m = hull.len();
     if m < 3 {
@@ -181,7 +188,7 @@ pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>
             }
         }
     };
-    let mut best: Option<(Vector2<f64>, f64)> = None;
+    let mut best: Option<(Vector2<f64>, f64, f64)> = None;
     // Calipers: furthest along the edge, furthest from it, furthest back along it. The hull is
     // counter-clockwise and convex, so each only moves forward as the edge turns.
     let (mut ahead, mut across, mut behind) = (1, 1, 1);
@@ -201,9 +208,9 @@ pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>
         let (hi_d, lo_d) = (hull[ahead].coords.dot(&d), hull[behind].coords.dot(&d));
         let hi_n = hull[across].coords.dot(&n);
         let lo_n = hull[i].coords.dot(&n).min(hull[next(i)].coords.dot(&n));
-        let area = (hi_d - lo_d) * (hi_n - lo_n);
-        if best.is_none_or(|(_, a)| area < a) {
-            best = Some((d, area));
+        let (along, across) = (hi_d - lo_d, hi_n - lo_n);
+        if best.is_none_or(|(_, a, b)| along * across < a * b) {
+            best = Some((d, along, across));
         }
     }
     best
@@ -243,7 +250,7 @@ impl Obb {
                 let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
                 plane.clear();
                 plane.extend(points.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))));
-                let Some((d, _)) = min_area_rectangle(&plane) else {
+                let Some((d, along, across)) = min_rectangle(&plane) else {
                     continue;
                 };
                 let new_a = (ua * d.x + ub * d.y).normalize();
@@ -251,7 +258,10 @@ impl Obb {
                 let mut cand = base;
                 cand.set_column(a, &new_a);
                 cand.set_column(b, &new_b);
-                let (_, e) = fit_to_axes(points.iter().copied(), &cand);
+                // The rectangle bounds the points along the new axes (to rounding), and the
+                // kept axis keeps its extent: no need to refit.
+                let mut e = ext;
+                (e[a], e[b]) = (along, across);
                 if best.as_ref().is_none_or(|(_, b, _)| better(&e, b)) {
                     best = Some((cand, e, keep));
                 }
@@ -636,14 +646,15 @@ mod tests {
             .min_by(|a, b| a.1.total_cmp(&b.1))
     }
 
+    /// Extent of `points` along unit `dir`.
+    fn span(points: &[Point2<f64>], dir: &Vector2<f64>) -> f64 {
+        let t = points.iter().map(|p| p.coords.dot(dir));
+        t.clone().fold(f64::NEG_INFINITY, f64::max) - t.fold(f64::INFINITY, f64::min)
+    }
+
     /// Area of the rectangle around `points` with a side along unit `d`.
     fn rectangle_area(points: &[Point2<f64>], d: &Vector2<f64>) -> f64 {
-        let n = Vector2::new(-d.y, d.x);
-        let span = |dir: &Vector2<f64>| {
-            let t = points.iter().map(|p| p.coords.dot(dir));
-            t.clone().fold(f64::NEG_INFINITY, f64::max) - t.fold(f64::INFINITY, f64::min)
-        };
-        span(d) * span(&n)
+        span(points, d) * span(points, &Vector2::new(-d.y, d.x))
     }
 
     #[test]
@@ -671,9 +682,15 @@ mod tests {
             };
             let tol = 1e-12 * truth + 1e-18;
             assert!((area - truth).abs() <= tol, "set {k}: {area} vs {truth}");
-            // The direction returned gives that area on all the points.
+            // The direction returned gives that area on all the points, and the sides are the
+            // points' extents along and across it (to 1e-12 of the set's size).
             assert!((d.norm() - 1.0).abs() < 1e-12, "set {k}");
             assert!((rectangle_area(pts, &d) - truth).abs() <= tol, "set {k}");
+            let (_, along, across) = min_rectangle(pts).expect("as above");
+            let n = Vector2::new(-d.y, d.x);
+            let size = span(pts, &Vector2::x()) + span(pts, &Vector2::y());
+            assert!((along - span(pts, &d)).abs() <= 1e-12 * size, "set {k}");
+            assert!((across - span(pts, &n)).abs() <= 1e-12 * size, "set {k}");
         }
     }
 }
