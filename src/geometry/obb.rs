@@ -5,13 +5,13 @@
 //! keeps that axis, projects the points on the plane of the other two and replaces those two by
 //! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
 //! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
-//! repeat (each skipping the axis the previous round kept, whose rectangle is already minimal)
-//! until none shrinks the volume (or, between boxes of equal volume such as flat ones,
-//! the surface) by more than 1e-6 (at most 4 rounds). Above 4096 points the search runs on
-//! a deterministic subset (every k-th point plus the extremes along 13 directions of the PCA
-//! frame); the final box is then fitted to all points with the axes found, and the PCA box is
-//! returned instead if it is not larger. So the result always contains every point and is never
-//! larger than the PCA box.
+//! repeat until none shrinks the volume (or, between boxes of the same volume to rounding, such
+//! as flat ones, the surface) by more than 1e-6 (at most 4 rounds). A round skips the axis the
+//! previous one kept when that rectangle was the only minimal one: keeping it again would give
+//! the same box. Above 4096 points the search runs on a deterministic subset (every k-th point
+//! plus the extremes along 13 directions of the PCA frame); the final box is then fitted to all
+//! points with the axes found, and the PCA box is returned instead if it is not larger. So the
+//! result always contains every point and is never larger than the PCA box.
 //!
 //! # Axis convention
 //! Box axes are the columns of `rotation`, sorted by extent, longest first. Signs are fixed so
@@ -44,12 +44,18 @@ pub struct Obb {
     pub extents: Vector3<f32>,
 }
 
-/// True when a box of extents `a` beats one of extents `b`: clearly smaller volume, or no larger
-/// volume and clearly smaller surface (which decides between flat boxes, all of volume 0).
+/// True when a box of extents `a` beats one of extents `b`: clearly smaller volume, or the same
+/// volume (to rounding, 1e-12) and clearly smaller surface, which decides between flat boxes
+/// (all of volume 0) and between equally small rectangles of another shape.
 fn better(a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
-    let (va, vb) = (a.x * a.y * a.z, b.x * b.y * b.z);
+    let (va, vb) = (volume(a), volume(b));
     let surface = |e: &Vector3<f64>| e.x * e.y + e.y * e.z + e.z * e.x;
-    va < vb * (1.0 - MIN_GAIN) || (va <= vb && surface(a) < surface(b) * (1.0 - MIN_GAIN))
+    va < vb * (1.0 - MIN_GAIN) || (va <= vb * (1.0 + 1e-12) && surface(a) < surface(b) * (1.0 - MIN_GAIN))
+}
+
+/// Volume of a box of extents `e`.
+fn volume(e: &Vector3<f64>) -> f64 {
+    e.x * e.y * e.z
 }
 
 /// Centre and extents of the box with axes `axes` (columns, orthonormal) around `points`.
@@ -160,17 +166,33 @@ fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
 /// Minimum-area rectangle of 2D points: (unit direction of its first side, area). See
 /// [`min_rectangle`].
 pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
-    min_rectangle(points).map(|(d, along, across)| (d, along * across))
+    min_rectangle(points).map(|r| (r.direction, r.along * r.across))
 }
 
-/// Minimum-area rectangle of 2D points: (unit direction of its first side, its length along
-/// that direction, its width across).
+/// A rectangle around 2D points, from [`min_rectangle`].
+#[derive(Debug, Clone, Copy)]
+struct Rectangle {
+    /// Unit direction of its first side.
+    direction: Vector2<f64>,
+    /// Its length along `direction`.
+    along: f64,
+    /// Its width across `direction`.
+    across: f64,
+    /// True when another hull edge gives a rectangle of the same area (to 1e-9) but another
+    /// perimeter, which a different choice between equals could have returned.
+    tied: bool,
+}
+
+/// Relative tolerance of [`Rectangle::tied`].
+const TIE: f64 = 1e-9;
+
+/// Minimum-area rectangle of 2D points.
 ///
 /// Exact up to rounding: one side of a minimal rectangle lies on an edge of the convex hull, and
 /// every hull edge is tried, the other sides found by rotating calipers (O(h) for h hull
 /// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
 /// than three hull vertices (fewer than three distinct points, or all on a line).
-fn min_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64, f64)> {
+fn min_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
     let hull = convex_hull(points);
     let m = hull.len();
     if m < 3 {
@@ -188,32 +210,47 @@ fn min_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64, f64)> {
             }
         }
     };
-    let mut best: Option<(Vector2<f64>, f64, f64)> = None;
     // Calipers: furthest along the edge, furthest from it, furthest back along it. The hull is
     // counter-clockwise and convex, so each only moves forward as the edge turns.
     let (mut ahead, mut across, mut behind) = (1, 1, 1);
-    for i in 0..m {
-        let e = hull[next(i)] - hull[i];
-        let d = e / e.norm();
-        let n = Vector2::new(-d.y, d.x);
-        advance(&mut ahead, &d);
-        if i == 0 {
-            across = ahead;
-        }
-        advance(&mut across, &n);
-        if i == 0 {
-            behind = across;
-        }
-        advance(&mut behind, &-d);
-        let (hi_d, lo_d) = (hull[ahead].coords.dot(&d), hull[behind].coords.dot(&d));
-        let hi_n = hull[across].coords.dot(&n);
-        let lo_n = hull[i].coords.dot(&n).min(hull[next(i)].coords.dot(&n));
-        let (along, across) = (hi_d - lo_d, hi_n - lo_n);
-        if best.is_none_or(|(_, a, b)| along * across < a * b) {
-            best = Some((d, along, across));
+    let rectangles: Vec<Rectangle> = (0..m)
+        .map(|i| {
+            let e = hull[next(i)] - hull[i];
+            let d = e / e.norm();
+            let n = Vector2::new(-d.y, d.x);
+            advance(&mut ahead, &d);
+            if i == 0 {
+                across = ahead;
+            }
+            advance(&mut across, &n);
+            if i == 0 {
+                behind = across;
+            }
+            advance(&mut behind, &-d);
+            let (hi_d, lo_d) = (hull[ahead].coords.dot(&d), hull[behind].coords.dot(&d));
+            let hi_n = hull[across].coords.dot(&n);
+            let lo_n = hull[i].coords.dot(&n).min(hull[next(i)].coords.dot(&n));
+            Rectangle {
+                direction: d,
+                along: hi_d - lo_d,
+                across: hi_n - lo_n,
+                tied: false,
+            }
+        })
+        .collect();
+    let area = |r: &Rectangle| r.along * r.across;
+    let mut best = rectangles[0];
+    for r in &rectangles[1..] {
+        if area(r) < area(&best) {
+            best = *r;
         }
     }
-    best
+    let perimeter = |r: &Rectangle| r.along + r.across;
+    best.tied = rectangles.iter().any(|r| {
+        area(r) <= area(&best) * (1.0 + TIE)
+            && (perimeter(r) - perimeter(&best)).abs() > TIE * perimeter(&best)
+    });
+    Some(best)
 }
 
 impl Obb {
@@ -237,22 +274,23 @@ impl Obb {
         let mut axes = pca;
         let (_, mut ext) = fit_to_axes(points.iter().copied(), &axes);
         let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
-        // The axis the last round's winner kept: the other two already bound the minimal
-        // rectangle of the projection on their plane, so keeping it again gives the same box.
+        // The axis the last round's winner kept, when the other two bound the only minimal
+        // rectangle of the projection on their plane: keeping it again gives the same box.
         let mut kept: Option<usize> = None;
         for _round in 0..MAX_ROUNDS {
             // Every other axis of this round's frame is kept in turn; the best candidate wins,
             // the lowest `keep` on a tie.
             let base = axes;
-            let mut best: Option<(Matrix3<f64>, Vector3<f64>, usize)> = None;
+            let mut best: Option<(Matrix3<f64>, Vector3<f64>, Option<usize>)> = None;
             for keep in (0..3).filter(|&k| kept != Some(k)) {
                 let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
                 let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
                 plane.clear();
                 plane.extend(points.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))));
-                let Some((d, along, across)) = min_rectangle(&plane) else {
+                let Some(rect) = min_rectangle(&plane) else {
                     continue;
                 };
+                let d = rect.direction;
                 let new_a = (ua * d.x + ub * d.y).normalize();
                 let new_b = base.column(keep).cross(&new_a);
                 let mut cand = base;
@@ -261,20 +299,22 @@ impl Obb {
                 // The rectangle bounds the points along the new axes (to rounding), and the
                 // kept axis keeps its extent: no need to refit.
                 let mut e = ext;
-                (e[a], e[b]) = (along, across);
+                (e[a], e[b]) = (rect.along, rect.across);
                 if best.as_ref().is_none_or(|(_, b, _)| better(&e, b)) {
-                    best = Some((cand, e, keep));
+                    // Keeping this axis again would find the same rectangle, unless another
+                    // one of the same area (and another shape) could come first.
+                    best = Some((cand, e, (!rect.tied).then_some(keep)));
                 }
             }
             match best {
-                Some((cand, e, keep)) if better(&e, &ext) => (axes, ext, kept) = (cand, e, Some(keep)),
+                Some((cand, e, keep)) if better(&e, &ext) => (axes, ext, kept) = (cand, e, keep),
                 _ => break,
             }
         }
         // The axes were chosen on the subset: fit the box to every point, and keep the PCA box
-        // if that is not smaller.
+        // if that is not smaller (nor larger by the rounding `better` allows).
         let (center, ext) = fit_f32_to_axes(all, &axes);
-        Some(if better(&ext, &pca_ext) {
+        Some(if better(&ext, &pca_ext) && volume(&ext) <= volume(&pca_ext) {
             Self::canonical(center, axes, ext)
         } else {
             Self::canonical(pca_center, pca, pca_ext)
@@ -686,11 +726,78 @@ mod tests {
             // points' extents along and across it (to 1e-12 of the set's size).
             assert!((d.norm() - 1.0).abs() < 1e-12, "set {k}");
             assert!((rectangle_area(pts, &d) - truth).abs() <= tol, "set {k}");
-            let (_, along, across) = min_rectangle(pts).expect("as above");
+            let Rectangle { along, across, .. } = min_rectangle(pts).expect("as above");
             let n = Vector2::new(-d.y, d.x);
             let size = span(pts, &Vector2::x()) + span(pts, &Vector2::y());
             assert!((along - span(pts, &d)).abs() <= 1e-12 * size, "set {k}");
             assert!((across - span(pts, &n)).abs() <= 1e-12 * size, "set {k}");
+        }
+    }
+
+    #[test]
+    fn min_rectangle_flags_equal_areas_of_another_shape() {
+        let pts = |v: &[(f64, f64)]| v.iter().map(|&(x, y)| Point2::new(x, y)).collect::<Vec<_>>();
+        // Every side of an acute triangle gives a rectangle of twice its area, each of its own shape.
+        let triangle = min_rectangle(&pts(&[(0.0, 0.0), (0.3, 0.05), (0.12, 0.2)])).expect("a triangle");
+        assert!(triangle.tied);
+        // A rectangle's opposite sides give the same rectangle: no tie.
+        let rectangle = pts(&[(0.0, 0.0), (0.3, 0.1), (0.25, 0.25), (-0.05, 0.15), (0.1, 0.1)]);
+        let r = min_rectangle(&rectangle).expect("a rectangle");
+        assert!(!r.tied, "{r:?}");
+        assert!((r.along * r.across - 0.3f64.hypot(0.1) * 0.05f64.hypot(0.15)).abs() < 1e-12);
+    }
+
+    /// Five-point sets whose projections have several minimal rectangles of different shapes,
+    /// with the volume the refinement reached before the candidate skip and the rectangle-based
+    /// extents (found by comparing with that version on seeded random sets).
+    fn tied_sets() -> [([[f32; 3]; 5], f32); 3] {
+        [
+            (
+                [
+                    [-0.08610637, 0.031506833, 0.65486246],
+                    [-0.08313864, -0.010699228, 0.667757],
+                    [-0.088645875, 0.019088427, 0.6586262],
+                    [-0.082369424, 0.04581576, 0.6601431],
+                    [-0.08438509, 0.03850156, 0.65627414],
+                ],
+                1.1733738e-6,
+            ),
+            (
+                [
+                    [0.26858866, -0.23029783, 0.86864096],
+                    [0.25655767, -0.17602582, 0.88041663],
+                    [0.2588345, -0.20363013, 0.8786272],
+                    [0.24215762, -0.1833805, 0.883874],
+                    [0.27638516, -0.17229503, 0.87154114],
+                ],
+                6.4599762e-6,
+            ),
+            (
+                [
+                    [-0.2922647, 0.11735294, 0.9678931],
+                    [-0.2901235, 0.09412606, 0.98415154],
+                    [-0.3383405, 0.09171309, 0.97497666],
+                    [-0.3173611, 0.09010621, 0.98072034],
+                    [-0.27539006, 0.05280536, 1.015165],
+                ],
+                4.0550793e-7,
+            ),
+        ]
+    }
+
+    #[test]
+    fn tied_minimal_rectangles_neither_stop_nor_skip_the_search() {
+        // Regressions: skipping the kept axis after a tied rectangle, and telling equal volumes
+        // apart by their rounding, both stopped these searches at a box up to 1.5% larger.
+        for (k, (raw, volume)) in tied_sets().iter().enumerate() {
+            let pts: Vec<Point3<f32>> = raw.iter().map(|&[x, y, z]| Point3::new(x, y, z)).collect();
+            let b = Obb::min_volume(&pts).expect("box");
+            assert!(
+                b.volume() <= volume * (1.0 + 1e-5),
+                "set {k}: {} vs {volume}",
+                b.volume()
+            );
+            assert!(pts.iter().all(|p| b.contains(p, 1e-6)), "set {k}");
         }
     }
 }
