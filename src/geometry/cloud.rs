@@ -13,6 +13,9 @@ use rayon::prelude::*;
 use super::GeometryError;
 use crate::perception::Mask;
 
+/// Rows of the depth image per parallel task of [`OrganizedCloud::from_depth`].
+const ROWS_PER_TASK: usize = 32;
+
 /// A cloud with one slot per pixel of a `width x height` depth image, in the camera's optical
 /// frame (x right, y down, z forward), metres, f32.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,22 +98,29 @@ impl OrganizedCloud {
         let ray_y: Vec<f32> = (0..h)
             .map(|v| ((f64::from(v) - intrinsics.cy) / intrinsics.fy) as f32)
             .collect();
-        let mut points = vec![Point3::origin(); n];
-        points
-            .par_chunks_mut(w as usize * 32)
-            .zip(depth.data.par_chunks(w as usize * 32))
-            .enumerate()
-            .for_each(|(chunk, (out, raw))| {
-                for (row_in_chunk, (out_row, raw_row)) in
-                    out.chunks_mut(w as usize).zip(raw.chunks(w as usize)).enumerate()
-                {
-                    let ry = ray_y[chunk * 32 + row_in_chunk];
+        // Rows in parallel, written straight into the allocation (zero-filling 3.7 MB first
+        // cost as much as the deprojection itself).
+        let w = w as usize;
+        let mut points: Vec<Point3<f32>> = Vec::with_capacity(n);
+        let written: usize = points.spare_capacity_mut()[..n]
+            .par_chunks_mut(w * ROWS_PER_TASK)
+            .zip(depth.data.par_chunks(w * ROWS_PER_TASK))
+            .zip(ray_y.par_chunks(ROWS_PER_TASK))
+            .map(|((out, raw), ray_y)| {
+                let mut written = 0;
+                for ((out_row, raw_row), &ry) in out.chunks_mut(w).zip(raw.chunks(w)).zip(ray_y) {
                     for ((p, &d), &rx) in out_row.iter_mut().zip(raw_row).zip(&ray_x) {
                         let z = f32::from(d) * scale;
-                        *p = Point3::new(z * rx, z * ry, z);
+                        p.write(Point3::new(z * rx, z * ry, z));
                     }
+                    written += out_row.len();
                 }
-            });
+                written
+            })
+            .sum();
+        assert_eq!(written, n, "every slot is written");
+        // SAFETY: the first `n` slots were all written above (counted, and checked).
+        unsafe { points.set_len(n) };
         Ok(Self {
             intrinsics: *intrinsics,
             points,
@@ -276,6 +286,47 @@ mod tests {
             }
         }
         assert_eq!(cloud.valid_count(), data.iter().filter(|&&d| d != 0).count());
+    }
+
+    #[test]
+    fn deprojection_matches_the_per_pixel_formula_bit_for_bit() {
+        // Full frame and a height that is not a multiple of the rows per task; depths with holes.
+        for (w, h) in [(640u32, 480u32), (97, 45)] {
+            let k = Intrinsics {
+                width: w,
+                height: h,
+                fx: 615.3,
+                fy: 614.9,
+                cx: f64::from(w) / 2.0 - 0.37,
+                cy: f64::from(h) / 2.0 + 0.21,
+            };
+            let mut rng = crate::geometry::plane::SplitMix64::new(3, 0);
+            let data: Vec<u16> = (0..w * h)
+                .map(|_| match rng.below(10) {
+                    0 => 0,
+                    _ => 200 + rng.below(4000) as u16,
+                })
+                .collect();
+            let depth = DepthImage {
+                width: w,
+                height: h,
+                data: data.clone(),
+                scale_m: 0.000_25,
+            };
+            let cloud = OrganizedCloud::from_depth(&depth, &k).expect("valid test input");
+            assert_eq!(cloud.points().len(), data.len());
+            for v in 0..h {
+                for u in 0..w {
+                    let i = (u + v * w) as usize;
+                    let z = f32::from(data[i]) * depth.scale_m;
+                    let rx = ((f64::from(u) - k.cx) / k.fx) as f32;
+                    let ry = ((f64::from(v) - k.cy) / k.fy) as f32;
+                    let p = cloud.points()[i];
+                    let bits = |x: f32, y: f32, z: f32| [x.to_bits(), y.to_bits(), z.to_bits()];
+                    assert_eq!(bits(p.x, p.y, p.z), bits(z * rx, z * ry, z), "pixel ({u}, {v})");
+                }
+            }
+        }
     }
 
     #[test]
