@@ -5,12 +5,13 @@
 //! keeps that axis, projects the points on the plane of the other two and replaces those two by
 //! the minimum-area rectangle of the projection (found exactly: one side of that rectangle lies on
 //! an edge of the 2D convex hull). The smallest box found becomes the new frame, and the rounds
-//! repeat until none shrinks the volume (or, between boxes of equal volume such as flat ones,
-//! the surface) by more than 1e-6 (at most 4 rounds). Above 4096 points the search runs on
-//! a deterministic subset (every k-th point plus the extremes along 13 directions of the PCA
-//! frame); the final box is then fitted to all points with the axes found, and the PCA box is
-//! returned instead if it is not larger. So the result always contains every point and is never
-//! larger than the PCA box.
+//! repeat until none shrinks the volume (or, between boxes of the same volume to rounding, such
+//! as flat ones, the surface) by more than 1e-6 (at most 4 rounds). A round skips the axis the
+//! previous one kept when that rectangle was the only minimal one: keeping it again would give
+//! the same box. Above 4096 points the search runs on a deterministic subset (every k-th point
+//! plus the extremes along 13 directions of the PCA frame); the final box is then fitted to all
+//! points with the axes found, and the PCA box is returned instead if it is not larger. So the
+//! result always contains every point and is never larger than the PCA box.
 //!
 //! # Axis convention
 //! Box axes are the columns of `rotation`, sorted by extent, longest first. Signs are fixed so
@@ -20,8 +21,9 @@
 //! where two extents are nearly equal or an axis is nearly perpendicular to its reference: there
 //! any convention must jump, and the box itself stays the same.
 
+use std::borrow::Cow;
+
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, SymmetricEigen, Vector2, Vector3};
-use rayon::prelude::*;
 
 /// Most refinement rounds of [`Obb::min_volume`].
 const MAX_ROUNDS: usize = 4;
@@ -42,128 +44,213 @@ pub struct Obb {
     pub extents: Vector3<f32>,
 }
 
-/// True when a box of extents `a` beats one of extents `b`: clearly smaller volume, or no larger
-/// volume and clearly smaller surface (which decides between flat boxes, all of volume 0).
+/// True when a box of extents `a` beats one of extents `b`: clearly smaller volume, or the same
+/// volume (to rounding, 1e-12) and clearly smaller surface, which decides between flat boxes
+/// (all of volume 0) and between equally small rectangles of another shape.
 fn better(a: &Vector3<f64>, b: &Vector3<f64>) -> bool {
-    let (va, vb) = (a.x * a.y * a.z, b.x * b.y * b.z);
+    let (va, vb) = (volume(a), volume(b));
     let surface = |e: &Vector3<f64>| e.x * e.y + e.y * e.z + e.z * e.x;
-    va < vb * (1.0 - MIN_GAIN) || (va <= vb && surface(a) < surface(b) * (1.0 - MIN_GAIN))
+    va < vb * (1.0 - MIN_GAIN) || (va <= vb * (1.0 + 1e-12) && surface(a) < surface(b) * (1.0 - MIN_GAIN))
 }
 
-/// A candidate box: axes (columns), centre, extents along the axes, volume.
-type BoxFit = (Matrix3<f64>, Vector3<f64>, Vector3<f64>, f64);
+/// Volume of a box of extents `e`.
+fn volume(e: &Vector3<f64>) -> f64 {
+    e.x * e.y * e.z
+}
 
-/// Axes (columns, orthonormal) and the box they give on `points`: (centre, extents, volume).
-fn fit_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>, f64) {
+/// Centre and extents of the box with axes `axes` (columns, orthonormal) around `points`.
+fn fit_to_axes(
+    points: impl IntoIterator<Item = Vector3<f64>>,
+    axes: &Matrix3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
     let mut lo = Vector3::repeat(f64::INFINITY);
     let mut hi = Vector3::repeat(f64::NEG_INFINITY);
     let at = axes.transpose();
     for p in points {
-        let q = at * p.coords.cast::<f64>();
+        let q = at * p;
         lo = lo.inf(&q);
         hi = hi.sup(&q);
     }
-    let ext = hi - lo;
-    let center = axes * ((lo + hi) * 0.5);
-    (center, ext, ext.x * ext.y * ext.z)
+    (axes * ((lo + hi) * 0.5), hi - lo)
 }
 
-/// Convex hull of 2D points (counter-clockwise, no collinear vertices), Andrew's monotone chain
-/// after dropping the points strictly inside the octagon of extreme points (Akl-Toussaint).
+/// [`fit_to_axes`] on f32 points.
+fn fit_f32_to_axes(points: &[Point3<f32>], axes: &Matrix3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    fit_to_axes(points.iter().map(|p| p.coords.cast::<f64>()), axes)
+}
+
+/// Cross product of `a - o` and `b - o`: positive when `o, a, b` turn left.
+fn cross(o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 {
+    (a - o).perp(&(b - o))
+}
+
+/// Convex hull of 2D points by quickhull: counter-clockwise from the lowest of the leftmost
+/// points, no collinear vertices (a point exactly on an edge is not a vertex). Fewer than three
+/// points come back as given; identical points as one.
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
     if points.len() < 3 {
         return points.to_vec();
     }
-    let dirs = [
-        Vector2::new(1.0, 0.0),
-        Vector2::new(1.0, 1.0),
-        Vector2::new(0.0, 1.0),
-        Vector2::new(-1.0, 1.0),
-        Vector2::new(-1.0, 0.0),
-        Vector2::new(-1.0, -1.0),
-        Vector2::new(0.0, -1.0),
-        Vector2::new(1.0, -1.0),
-    ];
-    let mut extreme = [points[0]; 8];
+    let lex = |a: &Point2<f64>, b: &Point2<f64>| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y));
+    let (mut first, mut last) = (points[0], points[0]);
     for p in points {
-        for (e, d) in extreme.iter_mut().zip(&dirs) {
-            if p.coords.dot(d) > e.coords.dot(d) {
-                *e = *p;
-            }
+        if lex(p, &first).is_lt() {
+            first = *p;
+        }
+        if lex(p, &last).is_gt() {
+            last = *p;
         }
     }
-    let cross = |o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>| (a - o).perp(&(b - o));
-    // The extremes are in counter-clockwise order; a point strictly left of every octagon edge
-    // (by a margin) is inside it and cannot be a hull vertex.
-    let scale = points
-        .iter()
-        .fold(0.0f64, |m, p| m.max(p.x.abs()).max(p.y.abs()))
-        .max(1e-12);
-    let margin = 1e-9 * scale * scale;
-    let mut rest: Vec<Point2<f64>> = points
-        .iter()
-        .filter(|p| {
-            !(0..8).all(|i| {
-                let (a, b) = (&extreme[i], &extreme[(i + 1) % 8]);
-                a == b || cross(a, b, p) > margin
-            })
-        })
-        .copied()
-        .collect();
-    rest.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    rest.dedup();
-    if rest.len() < 3 {
-        return rest;
+    if first == last {
+        return vec![first];
     }
-    let mut hull: Vec<Point2<f64>> = Vec::with_capacity(rest.len() + 1);
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &Point2<f64>>> = if pass == 0 {
-            Box::new(rest.iter())
-        } else {
-            Box::new(rest.iter().rev())
+    // The points below the line first -> last (the lower chain, visited first), then those
+    // above it; the ones on it are not vertices.
+    let mut work: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+    work.extend(points.iter().filter(|p| cross(&first, &last, p) < 0.0));
+    let below = work.len();
+    work.extend(points.iter().filter(|p| cross(&last, &first, p) < 0.0));
+    let mut hull = vec![first];
+    // Pending work, last first: a chain from `a` to `b` over `work[range]` (the points strictly
+    // right of a -> b), or a vertex to emit.
+    enum Task {
+        Chain(Point2<f64>, Point2<f64>, usize, usize),
+        Vertex(Point2<f64>),
+    }
+    let mut tasks = vec![
+        Task::Chain(last, first, below, work.len()),
+        Task::Vertex(last),
+        Task::Chain(first, last, 0, below),
+    ];
+    while let Some(task) = tasks.pop() {
+        let (a, b, start, end) = match task {
+            Task::Vertex(v) => {
+                hull.push(v);
+                continue;
+            }
+            Task::Chain(_, _, start, end) if start == end => continue,
+            Task::Chain(a, b, start, end) => (a, b, start, end),
         };
-        for p in iter {
-            while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
-                hull.pop();
+        // The point furthest right of a -> b is a vertex (on a tie the lexicographically lowest,
+        // an end of the tied run, so no collinear vertex).
+        let mut far = work[start];
+        let mut far_cross = cross(&a, &b, &far);
+        for p in &work[start + 1..end] {
+            let c = cross(&a, &b, p);
+            if c < far_cross || (c == far_cross && lex(p, &far).is_lt()) {
+                (far, far_cross) = (*p, c);
             }
-            hull.push(*p);
         }
-        hull.pop();
+        // Three-way partition: right of a -> far, right of far -> b, inside the triangle (dropped).
+        let (mut lo, mut mid, mut hi) = (start, start, end);
+        while mid < hi {
+            let p = work[mid];
+            if cross(&a, &far, &p) < 0.0 {
+                work.swap(lo, mid);
+                lo += 1;
+                mid += 1;
+            } else if cross(&far, &b, &p) < 0.0 {
+                mid += 1;
+            } else {
+                hi -= 1;
+                work.swap(mid, hi);
+            }
+        }
+        tasks.push(Task::Chain(far, b, lo, mid));
+        tasks.push(Task::Vertex(far));
+        tasks.push(Task::Chain(a, far, start, lo));
     }
     hull
 }
 
-/// Minimum-area rectangle of 2D points: (unit direction of its first side, area).
+/// Minimum-area rectangle of 2D points: (unit direction of its first side, area). See
+/// [`min_rectangle`].
 pub(crate) fn min_area_rectangle(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+    min_rectangle(points).map(|r| (r.direction, r.along * r.across))
+}
+
+/// A rectangle around 2D points, from [`min_rectangle`].
+#[derive(Debug, Clone, Copy)]
+struct Rectangle {
+    /// Unit direction of its first side.
+    direction: Vector2<f64>,
+    /// Its length along `direction`.
+    along: f64,
+    /// Its width across `direction`.
+    across: f64,
+    /// True when another hull edge gives a rectangle of the same area (to 1e-9) but another
+    /// perimeter, which a different choice between equals could have returned.
+    tied: bool,
+}
+
+/// Relative tolerance of [`Rectangle::tied`].
+const TIE: f64 = 1e-9;
+
+/// Minimum-area rectangle of 2D points.
+///
+/// Exact up to rounding: one side of a minimal rectangle lies on an edge of the convex hull, and
+/// every hull edge is tried, the other sides found by rotating calipers (O(h) for h hull
+/// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
+/// than three hull vertices (fewer than three distinct points, or all on a line).
+fn min_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
     let hull = convex_hull(points);
-    if hull.len() < 3 {
+    let m = hull.len();
+    if m < 3 {
         return None;
     }
-    let mut best: Option<(Vector2<f64>, f64)> = None;
-    for i in 0..hull.len() {
-        let e = hull[(i + 1) % hull.len()] - hull[i];
-        let len = e.norm();
-        if len <= 0.0 {
-            continue;
+    let next = |i: usize| if i + 1 == m { 0 } else { i + 1 };
+    // Moves caliper `j` forward while the next vertex is further along `dir` (at most once round:
+    // rounding cannot make it spin).
+    let advance = |j: &mut usize, dir: &Vector2<f64>| {
+        for _ in 0..m {
+            if (hull[next(*j)] - hull[*j]).dot(dir) > 0.0 {
+                *j = next(*j);
+            } else {
+                break;
+            }
         }
-        let d = e / len;
-        let n = Vector2::new(-d.y, d.x);
-        let (mut lo_d, mut hi_d, mut lo_n, mut hi_n) =
-            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for p in &hull {
-            let (a, b) = (p.coords.dot(&d), p.coords.dot(&n));
-            lo_d = lo_d.min(a);
-            hi_d = hi_d.max(a);
-            lo_n = lo_n.min(b);
-            hi_n = hi_n.max(b);
-        }
-        let area = (hi_d - lo_d) * (hi_n - lo_n);
-        if best.is_none_or(|(_, a)| area < a) {
-            best = Some((d, area));
+    };
+    // Calipers: furthest along the edge, furthest from it, furthest back along it. The hull is
+    // counter-clockwise and convex, so each only moves forward as the edge turns.
+    let (mut ahead, mut across, mut behind) = (1, 1, 1);
+    let rectangles: Vec<Rectangle> = (0..m)
+        .map(|i| {
+            let e = hull[next(i)] - hull[i];
+            let d = e / e.norm();
+            let n = Vector2::new(-d.y, d.x);
+            advance(&mut ahead, &d);
+            if i == 0 {
+                across = ahead;
+            }
+            advance(&mut across, &n);
+            if i == 0 {
+                behind = across;
+            }
+            advance(&mut behind, &-d);
+            let (hi_d, lo_d) = (hull[ahead].coords.dot(&d), hull[behind].coords.dot(&d));
+            let hi_n = hull[across].coords.dot(&n);
+            let lo_n = hull[i].coords.dot(&n).min(hull[next(i)].coords.dot(&n));
+            Rectangle {
+                direction: d,
+                along: hi_d - lo_d,
+                across: hi_n - lo_n,
+                tied: false,
+            }
+        })
+        .collect();
+    let area = |r: &Rectangle| r.along * r.across;
+    let mut best = rectangles[0];
+    for r in &rectangles[1..] {
+        if area(r) < area(&best) {
+            best = *r;
         }
     }
-    best
+    let perimeter = |r: &Rectangle| r.along + r.across;
+    best.tied = rectangles.iter().any(|r| {
+        area(r) <= area(&best) * (1.0 + TIE)
+            && (perimeter(r) - perimeter(&best)).abs() > TIE * perimeter(&best)
+    });
+    Some(best)
 }
 
 impl Obb {
@@ -172,7 +259,7 @@ impl Obb {
     /// One point gives a box of zero extents at that point.
     pub fn pca(points: &[Point3<f32>]) -> Option<Self> {
         let axes = pca_axes(points)?;
-        let (center, ext, _) = fit_to_axes(points, &axes);
+        let (center, ext) = fit_f32_to_axes(points, &axes);
         Some(Self::canonical(center, axes, ext))
     }
 
@@ -181,52 +268,53 @@ impl Obb {
     pub fn min_volume(points: &[Point3<f32>]) -> Option<Self> {
         let all = points;
         let pca = pca_axes(all)?;
-        let (pca_center, pca_ext, _) = fit_to_axes(all, &pca);
+        let (pca_center, pca_ext) = fit_f32_to_axes(all, &pca);
         let subset = search_subset(all, &pca);
-        let points = &subset[..];
+        let points: Vec<Vector3<f64>> = subset.iter().map(|p| p.coords.cast::<f64>()).collect();
         let mut axes = pca;
-        let (_, mut ext, _) = fit_to_axes(points, &axes);
+        let (_, mut ext) = fit_to_axes(points.iter().copied(), &axes);
+        let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+        // The axis the last round's winner kept, when the other two bound the only minimal
+        // rectangle of the projection on their plane: keeping it again gives the same box.
+        let mut kept: Option<usize> = None;
         for _round in 0..MAX_ROUNDS {
-            // Every axis of this round's frame is kept in turn (in parallel); the best of the
-            // three wins, the lowest `keep` on a tie.
+            // Every other axis of this round's frame is kept in turn; the best candidate wins,
+            // the lowest `keep` on a tie.
             let base = axes;
-            let candidates: Vec<Option<BoxFit>> = (0..3)
-                .into_par_iter()
-                .map(|keep| {
-                    let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
-                    let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
-                    let plane: Vec<Point2<f64>> = points
-                        .iter()
-                        .map(|p| {
-                            let q = p.coords.cast::<f64>();
-                            Point2::new(q.dot(&ua), q.dot(&ub))
-                        })
-                        .collect();
-                    let (d, _) = min_area_rectangle(&plane)?;
-                    let new_a = (ua * d.x + ub * d.y).normalize();
-                    let new_b = base.column(keep).cross(&new_a);
-                    let mut cand = base;
-                    cand.set_column(a, &new_a);
-                    cand.set_column(b, &new_b);
-                    let (c, e, v) = fit_to_axes(points, &cand);
-                    Some((cand, c, e, v))
-                })
-                .collect();
-            let mut best: Option<BoxFit> = None;
-            for cand in candidates.into_iter().flatten() {
-                if best.as_ref().is_none_or(|b| better(&cand.2, &b.2)) {
-                    best = Some(cand);
+            let mut best: Option<(Matrix3<f64>, Vector3<f64>, Option<usize>)> = None;
+            for keep in (0..3).filter(|&k| kept != Some(k)) {
+                let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
+                let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
+                plane.clear();
+                plane.extend(points.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))));
+                let Some(rect) = min_rectangle(&plane) else {
+                    continue;
+                };
+                let d = rect.direction;
+                let new_a = (ua * d.x + ub * d.y).normalize();
+                let new_b = base.column(keep).cross(&new_a);
+                let mut cand = base;
+                cand.set_column(a, &new_a);
+                cand.set_column(b, &new_b);
+                // The rectangle bounds the points along the new axes (to rounding), and the
+                // kept axis keeps its extent: no need to refit.
+                let mut e = ext;
+                (e[a], e[b]) = (rect.along, rect.across);
+                if best.as_ref().is_none_or(|(_, b, _)| better(&e, b)) {
+                    // Keeping this axis again would find the same rectangle, unless another
+                    // one of the same area (and another shape) could come first.
+                    best = Some((cand, e, (!rect.tied).then_some(keep)));
                 }
             }
             match best {
-                Some((cand, _, e, _)) if better(&e, &ext) => (axes, ext) = (cand, e),
+                Some((cand, e, keep)) if better(&e, &ext) => (axes, ext, kept) = (cand, e, keep),
                 _ => break,
             }
         }
         // The axes were chosen on the subset: fit the box to every point, and keep the PCA box
-        // if that is not smaller.
-        let (center, ext, _) = fit_to_axes(all, &axes);
-        Some(if better(&ext, &pca_ext) {
+        // if that is not smaller (nor larger by the rounding `better` allows).
+        let (center, ext) = fit_f32_to_axes(all, &axes);
+        Some(if better(&ext, &pca_ext) && volume(&ext) <= volume(&pca_ext) {
             Self::canonical(center, axes, ext)
         } else {
             Self::canonical(pca_center, pca, pca_ext)
@@ -289,49 +377,48 @@ impl Obb {
 /// [`SEARCH_POINTS`], else every `⌈n / SEARCH_POINTS⌉`-th point plus the extreme points along 13
 /// directions of the PCA frame (its axes, face diagonals and body diagonals, both ways), which
 /// hold the corners of a box-like cloud.
-fn search_subset(points: &[Point3<f32>], axes: &Matrix3<f64>) -> Vec<Point3<f32>> {
+fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, [Point3<f32>]> {
     if points.len() <= SEARCH_POINTS {
-        return points.to_vec();
+        return Cow::Borrowed(points);
     }
     let stride = points.len().div_ceil(SEARCH_POINTS);
     let mut out: Vec<Point3<f32>> = points.iter().step_by(stride).copied().collect();
-    let mut dirs: Vec<Vector3<f64>> = Vec::with_capacity(13);
-    for (i, j, k) in [
-        (1, 0, 0),
-        (0, 1, 0),
-        (0, 0, 1),
-        (1, 1, 0),
-        (1, -1, 0),
-        (1, 0, 1),
-        (1, 0, -1),
-    ]
-    .into_iter()
-    .chain([
-        (0, 1, 1),
-        (0, 1, -1),
-        (1, 1, 1),
-        (1, 1, -1),
-        (1, -1, 1),
-        (1, -1, -1),
-    ]) {
-        dirs.push(axes * Vector3::new(f64::from(i), f64::from(j), f64::from(k)));
-    }
-    let mut lo = vec![(f64::INFINITY, 0usize); dirs.len()];
-    let mut hi = vec![(f64::NEG_INFINITY, 0usize); dirs.len()];
+    // Each point's coordinates (a, b, c) in the PCA frame once; the 13 directions' projections
+    // are then sums: a, b, c, a ± b, a ± c, b ± c, a + b ± c, a - b ± c.
+    const DIRS: usize = 13;
+    let mut lo = [(f64::INFINITY, 0usize); DIRS];
+    let mut hi = [(f64::NEG_INFINITY, 0usize); DIRS];
+    let at = axes.transpose();
     for (n, p) in points.iter().enumerate() {
-        let q = p.coords.cast::<f64>();
-        for (m, d) in dirs.iter().enumerate() {
-            let t = q.dot(d);
-            if t < lo[m].0 {
-                lo[m] = (t, n);
+        let q = at * p.coords.cast::<f64>();
+        let (a, b, c) = (q.x, q.y, q.z);
+        let (ab, a_b) = (a + b, a - b);
+        let t = [
+            a,
+            b,
+            c,
+            ab,
+            a_b,
+            a + c,
+            a - c,
+            b + c,
+            b - c,
+            ab + c,
+            ab - c,
+            a_b + c,
+            a_b - c,
+        ];
+        for m in 0..DIRS {
+            if t[m] < lo[m].0 {
+                lo[m] = (t[m], n);
             }
-            if t > hi[m].0 {
-                hi[m] = (t, n);
+            if t[m] > hi[m].0 {
+                hi[m] = (t[m], n);
             }
         }
     }
     out.extend(lo.iter().chain(&hi).map(|&(_, n)| points[n]));
-    out
+    Cow::Owned(out)
 }
 
 /// Eigenvectors of the covariance as orthonormal, right-handed columns.
@@ -508,5 +595,209 @@ mod tests {
         let line: Vec<_> = (0..10).map(|i| Point3::new(i as f32 * 0.01, 0.0, 1.0)).collect();
         let l = Obb::min_volume(&line).expect("box");
         assert!((l.extents.x - 0.09).abs() < 1e-6 && l.extents.y < 1e-6);
+    }
+
+    /// Seeded 2D point sets of the shapes the hull and rectangle code meet: clouds in rotated
+    /// rectangles (near the frame's scale: 0.5 m off the origin, a few cm wide), disks, rings
+    /// (many hull vertices), small sets, grids (collinear points, exact ties), duplicates.
+    fn planar_sets() -> Vec<Vec<Point2<f64>>> {
+        let mut rng = SplitMix64::new(21, 0);
+        let mut u = move || f64::from(unit(&mut rng));
+        let mut sets = Vec::new();
+        for trial in 0..200 {
+            let n = [3, 4, 5, 8, 20, 100, 1000][trial % 7];
+            let (cx, cy) = (0.5 * u() - 0.25, 0.5 + 0.1 * u());
+            let (w, h) = (0.01 + 0.2 * u(), 0.001 + 0.1 * u());
+            let angle = u() * std::f64::consts::TAU;
+            let (s, c) = angle.sin_cos();
+            let shape = trial % 4;
+            let pts = (0..n)
+                .map(|_| {
+                    let (a, b) = match shape {
+                        0 => (u() - 0.5, u() - 0.5),
+                        1 | 2 => {
+                            let t = u() * std::f64::consts::TAU;
+                            let r = if shape == 1 { u().sqrt() } else { 1.0 };
+                            (0.5 * r * t.cos(), 0.5 * r * t.sin())
+                        }
+                        _ => ((u() * 6.0).floor() / 5.0 - 0.5, (u() * 4.0).floor() / 3.0 - 0.5),
+                    };
+                    let (a, b) = (a * w, b * h);
+                    Point2::new(cx + c * a - s * b, cy + s * a + c * b)
+                })
+                .collect::<Vec<_>>();
+            sets.push(pts);
+        }
+        // Duplicates, a line, a square's corners, too few points.
+        let sq = [
+            (0.0, 0.0),
+            (1.0, 0.0),
+            (1.0, 1.0),
+            (0.0, 1.0),
+            (0.5, 0.5),
+            (1.0, 0.0),
+        ];
+        sets.push(sq.iter().map(|&(x, y)| Point2::new(x, y)).collect());
+        sets.push((0..10).map(|i| Point2::new(0.1 * f64::from(i), 0.5)).collect());
+        sets.push(vec![Point2::new(0.3, 0.2); 5]);
+        sets.push(vec![Point2::new(0.3, 0.2), Point2::new(0.1, 0.0)]);
+        sets
+    }
+
+    /// Monotone chain on every point, without the octagon filter.
+    fn hull_brute_force(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+        let mut sorted = points.to_vec();
+        sorted.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+        sorted.dedup();
+        if sorted.len() < 3 {
+            return sorted;
+        }
+        let mut hull: Vec<Point2<f64>> = Vec::new();
+        for pass in 0..2 {
+            let start = hull.len();
+            let order: Vec<Point2<f64>> = if pass == 0 {
+                sorted.clone()
+            } else {
+                sorted.iter().rev().copied().collect()
+            };
+            for p in &order {
+                while hull.len() >= start + 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0
+                {
+                    hull.pop();
+                }
+                hull.push(*p);
+            }
+            hull.pop();
+        }
+        hull
+    }
+
+    /// Every hull edge against every point: (direction of the smallest rectangle, its area).
+    fn min_area_rectangle_brute_force(points: &[Point2<f64>]) -> Option<(Vector2<f64>, f64)> {
+        let hull = hull_brute_force(points);
+        if hull.len() < 3 {
+            return None;
+        }
+        (0..hull.len())
+            .map(|i| {
+                let d = (hull[(i + 1) % hull.len()] - hull[i]).normalize();
+                (d, rectangle_area(points, &d))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// Extent of `points` along unit `dir`.
+    fn span(points: &[Point2<f64>], dir: &Vector2<f64>) -> f64 {
+        let t = points.iter().map(|p| p.coords.dot(dir));
+        t.clone().fold(f64::NEG_INFINITY, f64::max) - t.fold(f64::INFINITY, f64::min)
+    }
+
+    /// Area of the rectangle around `points` with a side along unit `d`.
+    fn rectangle_area(points: &[Point2<f64>], d: &Vector2<f64>) -> f64 {
+        span(points, d) * span(points, &Vector2::new(-d.y, d.x))
+    }
+
+    #[test]
+    fn convex_hull_matches_the_unfiltered_monotone_chain() {
+        for (k, pts) in planar_sets().iter().enumerate() {
+            let (fast, slow) = (convex_hull(pts), hull_brute_force(pts));
+            // Below three vertices (no area) the filter may drop the coincident rest.
+            if slow.len() < 3 {
+                assert!(fast.len() < 3, "set {k}");
+            } else {
+                assert_eq!(fast, slow, "set {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn min_area_rectangle_matches_every_hull_edge_brute_force() {
+        // Tolerance: 1e-12 of the area (rounding in the projections), plus 1e-18 m² for sets
+        // that are nearly flat.
+        for (k, pts) in planar_sets().iter().enumerate() {
+            let (fast, slow) = (min_area_rectangle(pts), min_area_rectangle_brute_force(pts));
+            assert_eq!(fast.is_some(), slow.is_some(), "set {k}");
+            let (Some((d, area)), Some((_, truth))) = (fast, slow) else {
+                continue;
+            };
+            let tol = 1e-12 * truth + 1e-18;
+            assert!((area - truth).abs() <= tol, "set {k}: {area} vs {truth}");
+            // The direction returned gives that area on all the points, and the sides are the
+            // points' extents along and across it (to 1e-12 of the set's size).
+            assert!((d.norm() - 1.0).abs() < 1e-12, "set {k}");
+            assert!((rectangle_area(pts, &d) - truth).abs() <= tol, "set {k}");
+            let Rectangle { along, across, .. } = min_rectangle(pts).expect("as above");
+            let n = Vector2::new(-d.y, d.x);
+            let size = span(pts, &Vector2::x()) + span(pts, &Vector2::y());
+            assert!((along - span(pts, &d)).abs() <= 1e-12 * size, "set {k}");
+            assert!((across - span(pts, &n)).abs() <= 1e-12 * size, "set {k}");
+        }
+    }
+
+    #[test]
+    fn min_rectangle_flags_equal_areas_of_another_shape() {
+        let pts = |v: &[(f64, f64)]| v.iter().map(|&(x, y)| Point2::new(x, y)).collect::<Vec<_>>();
+        // Every side of an acute triangle gives a rectangle of twice its area, each of its own shape.
+        let triangle = min_rectangle(&pts(&[(0.0, 0.0), (0.3, 0.05), (0.12, 0.2)])).expect("a triangle");
+        assert!(triangle.tied);
+        // A rectangle's opposite sides give the same rectangle: no tie.
+        let rectangle = pts(&[(0.0, 0.0), (0.3, 0.1), (0.25, 0.25), (-0.05, 0.15), (0.1, 0.1)]);
+        let r = min_rectangle(&rectangle).expect("a rectangle");
+        assert!(!r.tied, "{r:?}");
+        assert!((r.along * r.across - 0.3f64.hypot(0.1) * 0.05f64.hypot(0.15)).abs() < 1e-12);
+    }
+
+    /// Five-point sets whose projections have several minimal rectangles of different shapes,
+    /// with the volume the refinement reached before the candidate skip and the rectangle-based
+    /// extents (found by comparing with that version on seeded random sets).
+    fn tied_sets() -> [([[f32; 3]; 5], f32); 3] {
+        [
+            (
+                [
+                    [-0.08610637, 0.031506833, 0.65486246],
+                    [-0.08313864, -0.010699228, 0.667757],
+                    [-0.088645875, 0.019088427, 0.6586262],
+                    [-0.082369424, 0.04581576, 0.6601431],
+                    [-0.08438509, 0.03850156, 0.65627414],
+                ],
+                1.1733738e-6,
+            ),
+            (
+                [
+                    [0.26858866, -0.23029783, 0.86864096],
+                    [0.25655767, -0.17602582, 0.88041663],
+                    [0.2588345, -0.20363013, 0.8786272],
+                    [0.24215762, -0.1833805, 0.883874],
+                    [0.27638516, -0.17229503, 0.87154114],
+                ],
+                6.4599762e-6,
+            ),
+            (
+                [
+                    [-0.2922647, 0.11735294, 0.9678931],
+                    [-0.2901235, 0.09412606, 0.98415154],
+                    [-0.3383405, 0.09171309, 0.97497666],
+                    [-0.3173611, 0.09010621, 0.98072034],
+                    [-0.27539006, 0.05280536, 1.015165],
+                ],
+                4.0550793e-7,
+            ),
+        ]
+    }
+
+    #[test]
+    fn tied_minimal_rectangles_neither_stop_nor_skip_the_search() {
+        // Regressions: skipping the kept axis after a tied rectangle, and telling equal volumes
+        // apart by their rounding, both stopped these searches at a box up to 1.5% larger.
+        for (k, (raw, volume)) in tied_sets().iter().enumerate() {
+            let pts: Vec<Point3<f32>> = raw.iter().map(|&[x, y, z]| Point3::new(x, y, z)).collect();
+            let b = Obb::min_volume(&pts).expect("box");
+            assert!(
+                b.volume() <= volume * (1.0 + 1e-5),
+                "set {k}: {} vs {volume}",
+                b.volume()
+            );
+            assert!(pts.iter().all(|p| b.contains(p, 1e-6)), "set {k}");
+        }
     }
 }
