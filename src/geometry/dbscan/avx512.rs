@@ -283,8 +283,7 @@ pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: 
                 if any_ahead == 0 && open == 0 {
                     continue;
                 }
-                // No branch on a lane mask inside the offset loops (they mispredict): candidates
-                // are computed for every offset and kept by masked minimum.
+                // Distances only for offsets that offer a candidate to some lane.
                 let mut nearest = Nearest::new();
                 // The runs last united from this chunk: most pairs repeat from offset to offset.
                 let mut last = (NO_RUN, NO_RUN);
@@ -313,8 +312,11 @@ pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: 
                         if link != 0 {
                             unite(x, a, b, link, &mut last);
                         }
-                        let d2 = dist2_x16(pa, coords_x16(g, r + dv, c.wrapping_add_signed(du)));
-                        nearest.offer(hit & open & kb, d2, b);
+                        let to_a = hit & open & kb;
+                        if to_a != 0 {
+                            let d2 = dist2_x16(pa, coords_x16(g, r + dv, c.wrapping_add_signed(du)));
+                            nearest.offer(to_a, d2, b);
+                        }
                     }
                 }
                 if open != 0 {
@@ -326,8 +328,10 @@ pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: 
                         let p = (a - dv * g.stride).wrapping_add_signed(-du);
                         let to_a =
                             test_bit_x16(words_x16(x.bits, p, u16::MAX), k) & open & core_x16(x.core, p);
-                        let d2 = dist2_x16(pa, coords_x16(g, r - dv, c.wrapping_add_signed(-du)));
-                        nearest.offer(to_a, d2, p);
+                        if to_a != 0 {
+                            let d2 = dist2_x16(pa, coords_x16(g, r - dv, c.wrapping_add_signed(-du)));
+                            nearest.offer(to_a, d2, p);
+                        }
                     }
                 }
                 // The chunk's own lanes: nothing else writes them in this pass.
