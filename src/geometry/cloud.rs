@@ -226,19 +226,22 @@ impl OrganizedCloud {
                 expected,
             });
         }
-        let mut sel = Selection::default();
+        // Branch-free: every pixel's index is written at the end of the kept ones, and kept only
+        // when its bit is set and it has depth (masks are irregular: a branch would mispredict).
+        let mut indices = vec![0u32; expected];
+        let (mut kept, mut mask_pixels) = (0, 0);
         for row in 0..r.h as usize {
             let bits = &mask.bits[row * r.w as usize..(row + 1) * r.w as usize];
             let base = (r.y as usize + row) * w as usize + r.x as usize;
-            for (col, _) in bits.iter().enumerate().filter(|(_, b)| **b) {
-                sel.mask_pixels += 1;
-                let i = base + col;
-                if self.points[i].z > 0.0 {
-                    sel.indices.push(i as u32);
-                }
+            let points = &self.points[base..base + r.w as usize];
+            for (col, (&bit, p)) in bits.iter().zip(points).enumerate() {
+                indices[kept] = (base + col) as u32;
+                mask_pixels += usize::from(bit);
+                kept += usize::from(bit & (p.z > 0.0));
             }
         }
-        Ok(sel)
+        indices.truncate(kept);
+        Ok(Selection { indices, mask_pixels })
     }
 }
 
