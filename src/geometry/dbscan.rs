@@ -1282,24 +1282,26 @@ fn run_grid<E: PairEps, K: Kernels>(
     let mut labels = vec![Dbscan::NOISE; n];
     let mut is_core = vec![false; n];
     let mut cluster_sizes = Vec::new();
+    // Runs are numbered by their first pixel, and a set's root is its lowest run: meeting runs in
+    // order numbers clusters by their first core point, and a root is met before its other runs.
     let mut run_label = vec![Dbscan::NOISE; run_count as usize];
-    for (k, &l) in g.at.iter().enumerate() {
-        let l = l as usize;
-        if core[l] != 0 {
-            is_core[k] = true;
-            let root = sets.find(runs[l]) as usize;
-            if run_label[root] == Dbscan::NOISE {
-                run_label[root] = cluster_sizes.len() as u32;
-                cluster_sizes.push(0);
-            }
-            labels[k] = run_label[root];
+    for run in 0..run_count as usize {
+        let root = sets.find(run as u32) as usize;
+        if root == run {
+            run_label[run] = cluster_sizes.len() as u32;
+            cluster_sizes.push(0);
+        } else {
+            run_label[run] = run_label[root];
         }
     }
     for (k, &l) in g.at.iter().enumerate() {
         let l = l as usize;
-        if core[l] == 0 && cand[l] != u64::MAX {
+        if core[l] != 0 {
+            is_core[k] = true;
+            labels[k] = run_label[runs[l] as usize];
+        } else if cand[l] != u64::MAX {
             let j = (cand[l] & 0xFFFF_FFFF) as usize;
-            labels[k] = run_label[sets.find(runs[j]) as usize];
+            labels[k] = run_label[runs[j] as usize];
         }
         if labels[k] != Dbscan::NOISE {
             cluster_sizes[labels[k] as usize] += 1;
