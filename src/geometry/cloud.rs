@@ -226,19 +226,24 @@ impl OrganizedCloud {
                 expected,
             });
         }
-        let mut sel = Selection::default();
-        for row in 0..r.h as usize {
-            let bits = &mask.bits[row * r.w as usize..(row + 1) * r.w as usize];
+        if r.w == 0 {
+            return Ok(Selection::default());
+        }
+        // Each mask row walks the matching row of points (a separate pass to count the set bits
+        // and size the buffer cost more than letting it grow).
+        let mut mask_pixels = 0;
+        let mut indices = Vec::new();
+        for (row, bits) in mask.bits.chunks_exact(r.w as usize).enumerate() {
             let base = (r.y as usize + row) * w as usize + r.x as usize;
-            for (col, _) in bits.iter().enumerate().filter(|(_, b)| **b) {
-                sel.mask_pixels += 1;
-                let i = base + col;
-                if self.points[i].z > 0.0 {
-                    sel.indices.push(i as u32);
+            let points = &self.points[base..base + r.w as usize];
+            for (col, (&b, p)) in bits.iter().zip(points).enumerate() {
+                mask_pixels += usize::from(b);
+                if b && p.z > 0.0 {
+                    indices.push((base + col) as u32);
                 }
             }
         }
-        Ok(sel)
+        Ok(Selection { indices, mask_pixels })
     }
 }
 
@@ -381,6 +386,8 @@ mod tests {
         assert_eq!(sel.indices, vec![2, 3, 8, 10, 15]);
         assert_eq!(sel.mask_pixels, 6);
         assert_eq!(sel.points(&cloud)[1], cloud.points()[3]);
+        let empty = Mask::from_full(6, 4, &[false; 24]).expect("valid test input");
+        assert_eq!(cloud.select_mask(&empty).expect("fits"), Selection::default());
 
         let mut bad = mask.clone();
         bad.roi = PixelRect {
