@@ -423,23 +423,31 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
 
 /// Eigenvectors of the covariance as orthonormal, right-handed columns.
 fn pca_axes(points: &[Point3<f32>]) -> Option<Matrix3<f64>> {
-    if points.is_empty()
-        || points
-            .iter()
-            .any(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
-    {
+    if points.is_empty() {
+        return None;
+    }
+    let mut sum = Vector3::<f64>::zeros();
+    for p in points {
+        sum += p.coords.cast::<f64>();
+    }
+    // A sum of finite f32 values cannot overflow an f64: it is finite exactly when they all are.
+    if !sum.iter().all(|v| v.is_finite()) {
         return None;
     }
     let n = points.len() as f64;
-    let c = points
-        .iter()
-        .fold(Vector3::<f64>::zeros(), |a, p| a + p.coords.cast::<f64>())
-        / n;
-    let mut cov = Matrix3::<f64>::zeros();
+    let c = sum / n;
+    // The six distinct entries of the sum of outer products d dᵀ.
+    let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for p in points {
         let d = p.coords.cast::<f64>() - c;
-        cov += d * d.transpose();
+        xx += d.x * d.x;
+        xy += d.x * d.y;
+        xz += d.x * d.z;
+        yy += d.y * d.y;
+        yz += d.y * d.z;
+        zz += d.z * d.z;
     }
+    let cov = Matrix3::new(xx, xy, xz, xy, yy, yz, xz, yz, zz);
     let eig = SymmetricEigen::new(cov / n);
     let mut axes = eig.eigenvectors;
     // Re-orthonormalise (eigen solvers return orthogonal vectors to rounding) and make it a rotation.
@@ -590,6 +598,9 @@ mod tests {
         assert!(!b.contains(&Point3::new(1.0, 2.0, 3.2), 0.0));
         assert!(Obb::pca(&[]).is_none());
         assert!(Obb::min_volume(&[Point3::new(f32::NAN, 0.0, 0.0)]).is_none());
+        let (inf, ninf) = (f32::INFINITY, f32::NEG_INFINITY);
+        assert!(Obb::pca(&[Point3::new(0.1, 0.2, 0.3), Point3::new(0.0, inf, 0.0)]).is_none());
+        assert!(Obb::min_volume(&[Point3::new(inf, 0.0, 0.0), Point3::new(ninf, 0.0, 0.0)]).is_none());
         let one = Obb::min_volume(&[Point3::new(0.1, 0.2, 0.3)]).expect("box");
         assert_eq!(one.volume(), 0.0);
         let line: Vec<_> = (0..10).map(|i| Point3::new(i as f32 * 0.01, 0.0, 1.0)).collect();
