@@ -386,8 +386,8 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
     // Each point's coordinates (a, b, c) in the PCA frame once; the 13 directions' projections
     // are then sums: a, b, c, a ± b, a ± c, b ± c, a + b ± c, a - b ± c.
     const DIRS: usize = 13;
-    let mut lo = [(f64::INFINITY, 0usize); DIRS];
-    let mut hi = [(f64::NEG_INFINITY, 0usize); DIRS];
+    let (mut lo, mut lo_at) = ([f64::INFINITY; DIRS], [0usize; DIRS]);
+    let (mut hi, mut hi_at) = ([f64::NEG_INFINITY; DIRS], [0usize; DIRS]);
     let at = axes.transpose();
     for (n, p) in points.iter().enumerate() {
         let q = at * p.coords.cast::<f64>();
@@ -408,16 +408,23 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
             a_b + c,
             a_b - c,
         ];
+        // Most points move no extreme: one branch on all 26 comparisons.
+        let mut moves = false;
         for m in 0..DIRS {
-            if t[m] < lo[m].0 {
-                lo[m] = (t[m], n);
-            }
-            if t[m] > hi[m].0 {
-                hi[m] = (t[m], n);
+            moves |= (t[m] < lo[m]) | (t[m] > hi[m]);
+        }
+        if moves {
+            for m in 0..DIRS {
+                if t[m] < lo[m] {
+                    (lo[m], lo_at[m]) = (t[m], n);
+                }
+                if t[m] > hi[m] {
+                    (hi[m], hi_at[m]) = (t[m], n);
+                }
             }
         }
     }
-    out.extend(lo.iter().chain(&hi).map(|&(_, n)| points[n]));
+    out.extend(lo_at.iter().chain(&hi_at).map(|&n| points[n]));
     Cow::Owned(out)
 }
 
