@@ -384,6 +384,8 @@ mod tests {
         assert_eq!(sel.indices, vec![2, 3, 8, 10, 15]);
         assert_eq!(sel.mask_pixels, 6);
         assert_eq!(sel.points(&cloud)[1], cloud.points()[3]);
+        let empty = Mask::from_full(6, 4, &[false; 24]).expect("valid test input");
+        assert_eq!(cloud.select_mask(&empty).expect("fits"), Selection::default());
 
         let mut bad = mask.clone();
         bad.roi = PixelRect {
