@@ -85,6 +85,8 @@ use rayon::prelude::*;
 use super::{GeometryError, OrganizedCloud, Selection};
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 
 /// The neighbourhood radius.
@@ -417,13 +419,18 @@ fn radius_from_factors(fu: f64, fv: f64, z: f32, reach_m: f64) -> Option<(u32, u
 /// plus the rounding margin of the module docs, `None` when `z` is not beyond `r`.
 #[inline(always)]
 fn window_scale(z: f32, reach_m: f64) -> Option<f64> {
+    let (t, bounded) = window_scale_parts(z, reach_m);
+    bounded.then_some(t)
+}
+
+/// [`window_scale`] as `(r / (z - r), whether z > r)`, without a branch: the value means nothing
+/// when the flag is false.
+#[inline(always)]
+fn window_scale_parts(z: f32, reach_m: f64) -> (f64, bool) {
     let z = f64::from(z);
     // The rounding margin of the module docs.
     let r = reach_m * (1.0 + 1e-4) + 1e-5 + 1e-6 * z;
-    if z.partial_cmp(&r) != Some(std::cmp::Ordering::Greater) {
-        return None;
-    }
-    Some(r / (z - r))
+    (r / (z - r), z > r)
 }
 
 /// Window half-widths from the axis factors and [`window_scale`] `t`.
@@ -565,19 +572,21 @@ impl Grid {
     fn new(cloud: &OrganizedCloud, sel: &Selection, eps: &Eps, max_offsets: usize, zs: Vec<f32>) -> Self {
         let width = cloud.width();
         let k = cloud.intrinsics();
-        // Selection indices increase, so rows are met in order: no division per point.
+        // Selection indices increase: each row's points are one slice of them, found by binary
+        // search (no division per point), and a row's first and last points bound its columns.
+        let idx = &sel.indices;
+        let (first, last) = (idx[0], idx[idx.len() - 1]);
+        let mut row_slices = Vec::with_capacity((last / width - first / width + 1) as usize);
         let (mut x0, mut x1) = (u32::MAX, 0);
-        let mut row = (0u32, 0u32);
-        let rows_of = |row: &mut (u32, u32), i: u32| {
-            while i >= row.1 + width {
-                *row = (row.0 + 1, row.1 + width);
+        let mut from = 0;
+        for v in first / width..=last / width {
+            let to = from + idx[from..].partition_point(|&i| i < (v + 1) * width);
+            if to > from {
+                x0 = x0.min(idx[from] - v * width);
+                x1 = x1.max(idx[to - 1] - v * width);
             }
-            (i - row.1, row.0)
-        };
-        for &i in &sel.indices {
-            let (u, _) = rows_of(&mut row, i);
-            x0 = x0.min(u);
-            x1 = x1.max(u);
+            row_slices.push((from, to));
+            from = to;
         }
         let (first, last) = (sel.indices[0], sel.indices[sel.len() - 1]);
         let (y0, y1) = (first / width, last / width);
@@ -623,45 +632,73 @@ impl Grid {
         let ray2 = |ray: f32| f64::from(ray) * f64::from(ray);
         let max_rx2 = ray2(g.rx[PAD]).max(ray2(g.rx[PAD + w - 1]));
         let row_norm: Vec<f64> = g.ry.iter().map(|&ry| (1.0 + max_rx2 + ray2(ry)).sqrt()).collect();
-        let mut row = (y0, y0 * width);
-        // Neighbouring pixels often share a depth (it is quantised): reuse its window scale.
-        let mut last = (f32::NAN, None);
-        for &i in &sel.indices {
-            let (u, v) = rows_of(&mut row, i);
-            let (c, r) = ((u - x0) as usize, (v - y0) as usize);
-            let l = r * stride + PAD + c;
-            let p = pts[i as usize];
-            g.zs[l] = p.z;
-            debug_assert!(
-                (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
-                    && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
-                "the grid's rays must deproject exactly like the cloud"
-            );
-            g.at.push(l as u32);
-            g.row_at[r + 1] = g.at.len();
-            let span = &mut g.spans[r];
-            *span = (span.0.min(PAD + c), span.1.max(PAD + c + 1));
-            if p.z.to_bits() != last.0.to_bits() {
-                last = (p.z, window_scale(p.z, eps.reach(p.z)));
+        // Points per bucket, and the bucket's largest ellipse bound: summed and kept for a run
+        // of points of one bucket (the usual case) and folded in when the bucket changes, so
+        // the loop carries no dependency through memory.
+        // `in_bucket[CAP + 2]` counts the points without a bound (`NO_BOUND`).
+        let mut in_bucket = [0usize; CAP + 3];
+        let larger = |a: f64, b: f64| if a > b { a } else { b };
+        // (bucket, points, largest ellipse bound) of the current run.
+        let mut run = (0usize, 0usize, 0.0f64);
+        let fold = |(bucket, n, e): (usize, usize, f64),
+                    in_bucket: &mut [usize; CAP + 3],
+                    ellipse: &mut [f64; CAP + 2]| {
+            if bucket == usize::from(NO_BOUND) {
+                in_bucket[CAP + 2] += n;
+            } else {
+                in_bucket[bucket] += n;
+                ellipse[bucket] = larger(ellipse[bucket], e);
             }
-            let bucket = match last.1 {
-                Some(t) => {
-                    // The floors of these are the window half-sizes (`radius_from_scale`).
-                    // Plain comparisons (the values are finite and positive): `f64::max` spends
-                    // instructions on NaN.
-                    let larger = |a: f64, b: f64| if a > b { a } else { b };
-                    let (pu, pv) = (col_factor[c] * t, row_factor[r] * t);
-                    (max_pu, max_pv) = (larger(max_pu, pu), larger(max_pv, pv));
-                    let top = (CAP + 1) as f64;
-                    let m = larger(pu, pv);
-                    let bucket = (if m < top { m } else { top }) as usize;
-                    ellipse[bucket] = larger(ellipse[bucket], t * row_norm[r]);
-                    bucket as u8
+        };
+        let top = (CAP + 1) as f64;
+        for (r, &(from, to)) in row_slices.iter().enumerate() {
+            if from == to {
+                continue;
+            }
+            let v = y0 + r as u32;
+            let row_start = (v * width + x0) as usize;
+            let buffer_row = r * stride + PAD;
+            let (rf, rn) = (row_factor[r], row_norm[r]);
+            for &i in &idx[from..to] {
+                let c = i as usize - row_start;
+                let l = buffer_row + c;
+                let p = pts[i as usize];
+                g.zs[l] = p.z;
+                debug_assert!(
+                    (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
+                        && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
+                    "the grid's rays must deproject exactly like the cloud"
+                );
+                g.at.push(l as u32);
+                // Branch-free (depths change from pixel to pixel in no pattern a branch
+                // predictor learns): `bucket` and `e` are only used where `bounded`.
+                let (t, bounded) = window_scale_parts(p.z, eps.reach(p.z));
+                // The floors of these are the window half-sizes (`radius_from_scale`). Plain
+                // comparisons (the values are finite and positive where used): `f64::max`
+                // spends instructions on NaN.
+                let (pu, pv) = (col_factor[c] * t, rf * t);
+                max_pu = if bounded && pu > max_pu { pu } else { max_pu };
+                max_pv = if bounded && pv > max_pv { pv } else { max_pv };
+                let m = larger(pu, pv);
+                let capped = if bounded && m < top { m } else { top };
+                let bucket = if bounded {
+                    capped as usize
+                } else {
+                    usize::from(NO_BOUND)
+                };
+                let e = t * rn;
+                if bucket != run.0 {
+                    fold(run, &mut in_bucket, &mut ellipse);
+                    run = (bucket, 0, 0.0);
                 }
-                None => NO_BOUND,
-            };
-            buckets.push(bucket);
+                run = (run.0, run.1 + 1, larger(run.2, e));
+                buckets.push(bucket as u8);
+            }
+            g.row_at[r + 1] = g.at.len();
+            let (lo, hi) = (idx[from] as usize - row_start, idx[to - 1] as usize - row_start);
+            g.spans[r] = (PAD + lo, PAD + hi + 1);
         }
+        fold(run, &mut in_bucket, &mut ellipse);
         // Floors of the largest products: the largest half-sizes (the cast saturates).
         (g.cu, g.cv) = (max_pu as usize, max_pv as usize);
         for r in 1..=h {
@@ -678,19 +715,13 @@ impl Grid {
         // `WIDE_COST` times a vector lane per pixel) over its window. Points whose box fits
         // `c` also have their ellipse in the largest of theirs, which cuts the box's corners.
         const WIDE_COST: usize = 16;
-        // Wide work per bucket, from the bucket's square window (an estimate).
+        // Wide work per bucket, from the bucket's square window (an estimate); the last bucket
+        // holds the points past `CAP` and those without a bound, which search everything.
         let mut wide_area = [0usize; CAP + 2];
-        for &b in &buckets {
-            let (b, area) = if b == NO_BOUND {
-                (CAP + 1, w * h)
-            } else {
-                (
-                    usize::from(b),
-                    ((2 * usize::from(b) + 1) * (2 * usize::from(b) + 1)).min(w * h),
-                )
-            };
-            wide_area[b] += area;
+        for (b, (area, &n)) in wide_area.iter_mut().zip(&in_bucket).enumerate() {
+            *area = n * ((2 * b + 1) * (2 * b + 1)).min(w * h);
         }
+        wide_area[CAP + 1] += in_bucket[CAP + 2] * w * h;
         for b in 1..ellipse.len() {
             ellipse[b] = ellipse[b].max(ellipse[b - 1]);
         }
@@ -1081,44 +1112,22 @@ impl Avx512 {
     }
 }
 
-/// Compiles the band sweeps for one instruction set and implements [`Kernels`] with them.
 #[cfg(target_arch = "x86_64")]
-macro_rules! x86_kernels {
-    ($set:ident, $count:ident, $link:ident, $features:literal) => {
-        #[target_feature(enable = $features)]
-        fn $count<E: PairEps>(g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], counts: &mut [u32]) {
-            count_band(g, eps, rows, bits, counts)
-        }
-
-        #[target_feature(enable = $features)]
-        fn $link<E: PairEps>(x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
-            link_band(x, eps, rows, cand)
-        }
-
-        impl Kernels for $set {
-            fn count<E: PairEps>(
-                self,
-                g: &Grid,
-                eps: E,
-                rows: (usize, usize),
-                bits: &mut [u64],
-                counts: &mut [u32],
-            ) {
-                // SAFETY: the value exists only where the CPU has these features (`detect`).
-                unsafe { $count(g, eps, rows, bits, counts) }
-            }
-            fn count_backward(self, _: &Grid, _: (usize, usize), _: &[u64], _: &mut [u32]) {}
-            const COUNTS_BACKWARD: bool = false;
-            fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
-                // SAFETY: as above.
-                unsafe { $link(x, eps, rows, cand) }
-            }
-        }
-    };
+impl Kernels for Avx2 {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], _: &mut [u32]) {
+        // SAFETY: `Avx2` exists only where the CPU has AVX2 (`detect`).
+        unsafe { avx2::count_band(g, eps, rows, bits) }
+    }
+    fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]) {
+        // SAFETY: as above.
+        unsafe { avx2::count_backward(g, rows, bits, counts) }
+    }
+    const COUNTS_BACKWARD: bool = true;
+    fn link<E: PairEps>(self, x: &LinkInputs<'_>, _eps: E, rows: (usize, usize), cand: &mut [u64]) {
+        // SAFETY: as above.
+        unsafe { avx2::link_band(x, rows, cand) }
+    }
 }
-
-#[cfg(target_arch = "x86_64")]
-x86_kernels!(Avx2, count_band_avx2, link_band_avx2, "avx2");
 
 #[cfg(target_arch = "x86_64")]
 impl Kernels for Avx512 {
@@ -1217,28 +1226,32 @@ fn run_grid<E: PairEps, K: Kernels>(
     // Each pixel's run replaces its count (read first); the pixel before is done by then.
     let runs = counts;
     let mut run_count = 0u32;
+    // Branch-free (about half the points of a real mask are core, in no pattern a branch
+    // predictor learns); the previous pixel's flag and run stay in registers.
     for (r, span) in core_spans.iter_mut().enumerate() {
         let row_start = r * g.stride;
+        let (mut lo, mut hi) = (usize::MAX, 0);
+        let (mut prev_l, mut prev_core, mut prev_run) = (usize::MAX, false, NO_RUN);
         for &l in &g.at[g.row_at[r]..g.row_at[r + 1]] {
             let l = l as usize;
             let forward: u32 = bits[l * g.words..(l + 1) * g.words]
                 .iter()
                 .map(|w| w.count_ones())
                 .sum();
-            if 1 + (runs[l] + forward) as usize >= mu {
-                core[l] = 1;
-                let c = l - row_start;
-                *span = (span.0.min(c), span.1.max(c + 1));
-                runs[l] = if g.row_bit && core[l - 1] != 0 && bits[(l - 1) * g.words] & 1 != 0 {
-                    runs[l - 1]
-                } else {
-                    run_count += 1;
-                    run_count - 1
-                };
-            } else {
-                runs[l] = NO_RUN;
-            }
+            let is_core = 1 + (runs[l] + forward) as usize >= mu;
+            core[l] = u8::from(is_core);
+            let c = l - row_start;
+            lo = lo.min(if is_core { c } else { usize::MAX });
+            hi = hi.max(if is_core { c + 1 } else { 0 });
+            // Joins the run of the pixel before when that one is core and within ε (bit 0).
+            let joined = g.row_bit & (prev_l == l - 1) & prev_core & (bits[(l - 1) * g.words] & 1 != 0);
+            let run = if joined { prev_run } else { run_count };
+            run_count += u32::from(is_core & !joined);
+            let run = if is_core { run } else { NO_RUN };
+            runs[l] = run;
+            (prev_l, prev_core, prev_run) = (l, is_core, run);
         }
+        *span = (lo, hi);
     }
     // Pass 2: links between core neighbours, nearest core neighbour of the others.
     let sets = MinRootSets::new(run_count as usize);
@@ -1284,28 +1297,44 @@ fn run_grid<E: PairEps, K: Kernels>(
     let mut cluster_sizes = Vec::new();
     // Runs are numbered by their first pixel, and a set's root is its lowest run: meeting runs in
     // order numbers clusters by their first core point, and a root is met before its other runs.
-    let mut run_label = vec![Dbscan::NOISE; run_count as usize];
+    // `run_label[run + 1]` is the cluster of a run, `run_label[0]` (for `NO_RUN + 1`) is noise.
+    let mut run_label = vec![Dbscan::NOISE; run_count as usize + 1];
     for run in 0..run_count as usize {
         let root = sets.find(run as u32) as usize;
         if root == run {
-            run_label[run] = cluster_sizes.len() as u32;
+            run_label[run + 1] = cluster_sizes.len() as u32;
             cluster_sizes.push(0);
         } else {
-            run_label[run] = run_label[root];
+            run_label[run + 1] = run_label[root + 1];
         }
     }
+    // Branch-free too: a point takes the run of its own pixel when core, of its candidate when
+    // it has one, else `NO_RUN` (its own pixel's, as it is not core).
     for (k, &l) in g.at.iter().enumerate() {
         let l = l as usize;
-        if core[l] != 0 {
-            is_core[k] = true;
-            labels[k] = run_label[runs[l] as usize];
-        } else if cand[l] != u64::MAX {
-            let j = (cand[l] & 0xFFFF_FFFF) as usize;
-            labels[k] = run_label[runs[j] as usize];
+        let is = core[l] != 0;
+        let j = if is || cand[l] == u64::MAX {
+            l
+        } else {
+            (cand[l] & 0xFFFF_FFFF) as usize
+        };
+        is_core[k] = is;
+        labels[k] = run_label[runs[j].wrapping_add(1) as usize];
+    }
+    // Sizes by counting labels shifted by one (noise in slot 0), in four interleaved tables so
+    // that consecutive equal labels do not wait on each other's increments.
+    let mut tables = vec![[0usize; 4]; cluster_sizes.len() + 1];
+    let mut quads = labels.chunks_exact(4);
+    for q in &mut quads {
+        for (lane, &label) in q.iter().enumerate() {
+            tables[label.wrapping_add(1) as usize][lane] += 1;
         }
-        if labels[k] != Dbscan::NOISE {
-            cluster_sizes[labels[k] as usize] += 1;
-        }
+    }
+    for &label in quads.remainder() {
+        tables[label.wrapping_add(1) as usize][0] += 1;
+    }
+    for (size, t) in cluster_sizes.iter_mut().zip(&tables[1..]) {
+        *size = t.iter().sum();
     }
     Dbscan {
         labels,
@@ -1362,9 +1391,9 @@ fn run_grid_dispatch<E: PairEps>(
     let mut scratch = SCRATCH.with(std::cell::Cell::take);
     let tier = paths.tier.unwrap_or_else(|| Tier::available()[0]);
     let max_offsets = match tier {
-        // The AVX-512 sweeps take one hit word per pixel.
+        // The AVX-512 and AVX2 sweeps take one hit word per pixel.
         #[cfg(target_arch = "x86_64")]
-        Tier::Avx512 => WORD,
+        Tier::Avx512 | Tier::Avx2 => WORD,
         _ => 2 * WORD,
     };
     let g = Grid::new(
@@ -1377,13 +1406,15 @@ fn run_grid_dispatch<E: PairEps>(
     let (mu, bands) = (params.min_points, paths.bands);
     let s = &mut scratch;
     let out = match tier {
-        // The AVX-512 sweeps take one hit word per pixel (at most 64 offsets).
+        // Both take one hit word per pixel (at most 64 offsets).
         #[cfg(target_arch = "x86_64")]
         Tier::Avx512 if g.words == 1 && Avx512::detect().is_some() => {
             run_grid(&g, eps, mu, Avx512(()), bands, s)
         }
         #[cfg(target_arch = "x86_64")]
-        Tier::Avx2 | Tier::Avx512 if Avx2::detect().is_some() => run_grid(&g, eps, mu, Avx2(()), bands, s),
+        Tier::Avx2 | Tier::Avx512 if g.words == 1 && Avx2::detect().is_some() => {
+            run_grid(&g, eps, mu, Avx2(()), bands, s)
+        }
         _ => run_grid(&g, eps, mu, Baseline, bands, s),
     };
     scratch.zs = g.zs;
