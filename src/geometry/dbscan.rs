@@ -272,15 +272,6 @@ impl MinRootSets {
         }
     }
 
-    /// [`Self::union`], skipped at once when both have the same parent (most pairs met are
-    /// already in one set).
-    #[inline(always)]
-    fn union_quick(&self, a: u32, b: u32) {
-        if self.0[a as usize].load(Ordering::Relaxed) != self.0[b as usize].load(Ordering::Relaxed) {
-            self.union(a, b);
-        }
-    }
-
     fn union(&self, a: u32, b: u32) {
         loop {
             let (ra, rb) = (self.find(a), self.find(b));
@@ -681,11 +672,10 @@ impl Grid {
                 max_pv = if bounded && pv > max_pv { pv } else { max_pv };
                 let m = larger(pu, pv);
                 let capped = if bounded && m < top { m } else { top };
-                let bucket = if bounded {
-                    capped as usize
-                } else {
-                    usize::from(NO_BOUND)
-                };
+                // SAFETY: `capped` is finite and in `[0, CAP + 1]` (`m` is finite where
+                // `bounded`), so the conversion is exact; `as` would add saturation checks.
+                let floor = unsafe { capped.to_int_unchecked::<u32>() } as usize;
+                let bucket = if bounded { floor } else { usize::from(NO_BOUND) };
                 let e = t * rn;
                 if bucket != run.0 {
                     fold(run, &mut in_bucket, &mut ellipse);
@@ -895,8 +885,8 @@ fn count_band<E: PairEps>(
     }
 }
 
-/// The read-only inputs of pass 2.
-struct LinkInputs<'a> {
+/// The read-only inputs of the offer sweep (pass 3).
+struct OfferInputs<'a> {
     g: &'a Grid,
     /// Hit bits of pass 1, [`Grid::words`] per pixel.
     bits: &'a [u64],
@@ -904,54 +894,57 @@ struct LinkInputs<'a> {
     core: &'a [u8],
     /// Per row, the core pixels lie in buffer columns `lo..hi` (`lo >= hi`: none).
     core_spans: &'a [(usize, usize)],
-    /// Run of each core pixel (see [`run_grid`]); anything elsewhere.
-    runs: &'a [u32],
-    /// Union-find over runs.
-    sets: &'a MinRootSets,
+    /// Per row, `near_words` words of one bit per buffer column: set where a core pixel lies in
+    /// the stencil box around the pixel (a superset of the pixels with a core neighbour there).
+    near: &'a [u64],
+    near_words: usize,
 }
 
-/// What the link pass does for one lane of a stencil run (bits of [`link_codes`]).
-const LINK: u8 = 1;
-const OFFER_TO_A: u8 = 2;
-const OFFER_TO_B: u8 = 4;
-
-/// Pass 2 codes of a stencil run `a..a + n` against `b..b + n` at hit bit `shift` of word `word`:
-/// [`LINK`] where both are core neighbours, unless the lane before was a link between the same two
-/// runs (its union covers this one); [`OFFER_TO_A`] where `a` is not core and its partner is a
-/// core neighbour, [`OFFER_TO_B`] the other way round. The lane before a run's first lane is
-/// never a link of this run (it would lie inside the run), so reading it is safe and exact.
-#[inline(always)]
-fn link_codes(x: &LinkInputs<'_>, (a, b): (usize, usize), (word, shift): (usize, usize), code: &mut [u8]) {
-    let n = code.len();
-    let words = x.g.words;
-    let (ka, kap) = (&x.core[a..a + n], &x.core[a - 1..a - 1 + n]);
-    let (kb, kbp) = (&x.core[b..b + n], &x.core[b - 1..b - 1 + n]);
-    let (ra, rap) = (&x.runs[a..a + n], &x.runs[a - 1..a - 1 + n]);
-    let (rb, rbp) = (&x.runs[b..b + n], &x.runs[b - 1..b - 1 + n]);
-    if words == 1 {
-        let (h, hp) = (&x.bits[a..a + n], &x.bits[a - 1..a - 1 + n]);
-        for i in 0..n {
-            let (hit, hit_prev) = (((h[i] >> shift) & 1) as u8, ((hp[i] >> shift) & 1) as u8);
-            let same = (ra[i] == rap[i]) & (rb[i] == rbp[i]);
-            code[i] = lane_code((hit, ka[i], kb[i]), (hit_prev, kap[i], kbp[i]), same);
-        }
-    } else {
-        for i in 0..n {
-            let (h, hp) = (x.bits[(a + i) * words + word], x.bits[(a + i - 1) * words + word]);
-            let (hit, hit_prev) = (((h >> shift) & 1) as u8, ((hp >> shift) & 1) as u8);
-            let same = (ra[i] == rap[i]) & (rb[i] == rbp[i]);
-            code[i] = lane_code((hit, ka[i], kb[i]), (hit_prev, kap[i], kbp[i]), same);
-        }
+impl OfferInputs<'_> {
+    /// The `near` bits of the 8 pixels from column `c` of row `r` (bit `i` for `c + i`).
+    #[inline(always)]
+    fn near_x8(&self, r: usize, c: usize) -> u8 {
+        let row = &self.near[r * self.near_words..(r + 1) * self.near_words];
+        let (w, s) = (c / 64, c % 64);
+        ((u128::from(row[w]) | (u128::from(row[w + 1]) << 64)) >> s) as u8
     }
 }
 
-/// One lane of [`link_codes`] from `(hit, a core, b core)` of the lane and of the lane before
-/// (all 0 or 1), and whether both lanes join the same two runs.
+/// Sets bits `from..to` of a bit row (`to` at most its length in bits).
+fn set_bits(row: &mut [u64], from: usize, to: usize) {
+    let mut i = from;
+    while i < to {
+        let (w, s) = (i / 64, i % 64);
+        let n = (to - i).min(64 - s);
+        row[w] |= (u64::MAX >> (64 - n)) << s;
+        i += n;
+    }
+}
+
+/// What the offer sweep does for one lane of a stencil run (bits of [`offer_codes`]).
+const OFFER_TO_A: u8 = 1;
+const OFFER_TO_B: u8 = 2;
+
+/// Offer codes of a stencil run `a..a + n` against `b..b + n` at hit bit `shift` of word `word`:
+/// [`OFFER_TO_A`] where `a` is not core and its partner is a core neighbour, [`OFFER_TO_B`] the
+/// other way round.
 #[inline(always)]
-fn lane_code((hit, ka, kb): (u8, u8, u8), (hit_prev, kap, kbp): (u8, u8, u8), same: bool) -> u8 {
-    let link = hit & ka & kb;
-    let repeat = hit_prev & kap & kbp & u8::from(same);
-    (link & !repeat) | ((hit & !ka & kb) << 1) | ((hit & ka & !kb) << 2)
+fn offer_codes(x: &OfferInputs<'_>, (a, b): (usize, usize), (word, shift): (usize, usize), code: &mut [u8]) {
+    let n = code.len();
+    let words = x.g.words;
+    let (ka, kb) = (&x.core[a..a + n], &x.core[b..b + n]);
+    if words == 1 {
+        let h = &x.bits[a..a + n];
+        for i in 0..n {
+            let hit = ((h[i] >> shift) & 1) as u8;
+            code[i] = (hit & !ka[i] & kb[i]) * OFFER_TO_A | (hit & ka[i] & !kb[i]) * OFFER_TO_B;
+        }
+    } else {
+        for i in 0..n {
+            let hit = ((x.bits[(a + i) * words + word] >> shift) & 1) as u8;
+            code[i] = (hit & !ka[i] & kb[i]) * OFFER_TO_A | (hit & ka[i] & !kb[i]) * OFFER_TO_B;
+        }
+    }
 }
 
 /// Keeps in `slot` the nearer core candidate: keys are `(squared distance bits << 32) | buffer
@@ -995,10 +988,10 @@ fn carve<T>(mut buf: &mut [T], w: usize, rows: impl Iterator<Item = (usize, usiz
     out
 }
 
-/// Pass 2 over rows `[first, end)`: unions of linked runs, and the nearest core candidate of each
-/// non-core pixel (`cand` holds the rows from `first` on).
+/// Pass 3 over rows `[first, end)`: the nearest core candidate of each non-core pixel (`cand`
+/// holds the rows from `first` on).
 #[inline(always)]
-fn link_band<E: PairEps>(x: &LinkInputs<'_>, _eps: E, (first, end): (usize, usize), cand: &mut [u64]) {
+fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
     let (g, base) = (x.g, first * x.g.stride);
     let mut code = vec![0u8; g.w + 8];
     for r in first..end {
@@ -1024,7 +1017,7 @@ fn link_band<E: PairEps>(x: &LinkInputs<'_>, _eps: E, (first, end): (usize, usiz
             }
             let (a, n) = (a + (from - c) as usize, (to - from) as usize);
             let b = a + delta;
-            link_codes(x, (a, b), (k / WORD, k % WORD), &mut code[..n]);
+            offer_codes(x, (a, b), (k / WORD, k % WORD), &mut code[..n]);
             // `code` has 8 spare bytes, cleared here, so that every chunk is whole.
             code[n..n + 8].fill(0);
             for (chunk, bytes) in code[..n.div_ceil(8) * 8].chunks_exact(8).enumerate() {
@@ -1036,18 +1029,86 @@ fn link_band<E: PairEps>(x: &LinkInputs<'_>, _eps: E, (first, end): (usize, usiz
                     let what = (lanes >> (8 * byte)) as u8;
                     lanes &= !(0xFF << (8 * byte));
                     let (la, lb) = (a + 8 * chunk + byte, b + 8 * chunk + byte);
-                    if what & LINK != 0 {
-                        x.sets.union_quick(x.runs[la], x.runs[lb]);
+                    let d2 = g.d2(la, lb);
+                    if what & OFFER_TO_A != 0 {
+                        offer_key(&mut cand[la - base], d2, lb);
+                    } else {
+                        offer_key(&mut cand[lb - base], d2, la);
                     }
-                    if what & (OFFER_TO_A | OFFER_TO_B) != 0 {
-                        let d2 = g.d2(la, lb);
-                        if what & OFFER_TO_A != 0 {
-                            offer_key(&mut cand[la - base], d2, lb);
-                        }
-                        if what & OFFER_TO_B != 0 {
-                            offer_key(&mut cand[lb - base], d2, la);
-                        }
-                    }
+                }
+            }
+        }
+    }
+}
+
+/// A run: a row's maximal segment `lo..hi` (buffer columns) of core pixels, each within ε of the
+/// next (bit 0, offset (1, 0)).
+#[derive(Clone, Copy)]
+struct Run {
+    row: usize,
+    lo: usize,
+    hi: usize,
+}
+
+/// Pass 2: unites every two runs that hold a pair of neighbours (which are then both core).
+/// Runs rather than pixels: for a run `A` and each stencil row `dv`, the runs `B` of row
+/// `row + dv` within reach of `A`'s columns are looked at, skipped when already in `A`'s set, and
+/// otherwise `A`'s pixels are tested (one masked word test each: a stencil row's offsets are
+/// consecutive bits, `du` increasing) until one has a hit bit whose partner lies in `B`. Every
+/// neighbour pair of two core pixels is such a hit (the stencil's pairs; the wide points' others
+/// are united on their own), so the sets are the clusters. `runs` is in buffer order and
+/// `row_runs[r]..row_runs[r + 1]` are row `r`'s.
+fn link_runs(g: &Grid, bits: &[u64], runs: &[Run], row_runs: &[usize], sets: &MinRootSets) {
+    // Per stencil row: `dv`, the bit of its first offset, and its column offsets `du_lo..=du_hi`.
+    let mut rows: Vec<(usize, usize, isize, isize)> = Vec::new();
+    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+        match rows.last_mut() {
+            Some(last) if last.0 == dv => {
+                debug_assert!(du == last.3 + 1, "a stencil row's offsets are consecutive");
+                last.3 = du;
+            }
+            _ => rows.push((dv, k, du, du)),
+        }
+    }
+    let words = g.words;
+    let word = |l: usize| -> u128 {
+        let lo = u128::from(bits[l * words]);
+        if words == 2 {
+            lo | (u128::from(bits[l * words + 1]) << 64)
+        } else {
+            lo
+        }
+    };
+    for (ia, a_run) in runs.iter().enumerate() {
+        for &(dv, k0, du_lo, du_hi) in &rows {
+            let r2 = a_run.row + dv;
+            if r2 >= g.h {
+                break;
+            }
+            // Partner columns of `A`'s pixels at this row offset.
+            let (reach_lo, reach_hi) = (a_run.lo as isize + du_lo, a_run.hi as isize - 1 + du_hi);
+            let row2 = &runs[row_runs[r2]..row_runs[r2 + 1]];
+            let first = row2.partition_point(|b| (b.hi as isize) <= reach_lo);
+            for (j, b_run) in row2[first..].iter().enumerate() {
+                if b_run.lo as isize > reach_hi {
+                    break;
+                }
+                let ib = row_runs[r2] + first + j;
+                if sets.find(ia as u32) == sets.find(ib as u32) {
+                    continue;
+                }
+                let (b_lo, b_hi) = (b_run.lo as isize, b_run.hi as isize - 1);
+                let from = (a_run.lo as isize).max(b_lo - du_hi);
+                let to = (a_run.hi as isize - 1).min(b_hi - du_lo);
+                let base = a_run.row * g.stride;
+                let linked = (from..=to).any(|col| {
+                    let (lo, hi) = ((b_lo - col).max(du_lo), (b_hi - col).min(du_hi));
+                    let shift = k0 as isize + (lo - du_lo);
+                    let mask = ((1u128 << (hi - lo + 1)) - 1) << shift;
+                    word(base + col as usize) & mask != 0
+                });
+                if linked {
+                    sets.union(ia as u32, ib as u32);
                 }
             }
         }
@@ -1065,8 +1126,8 @@ trait Kernels: Copy + Send + Sync {
     fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]);
     /// Whether [`Kernels::count_backward`] is needed (else `count` counts for the partners).
     const COUNTS_BACKWARD: bool;
-    /// Pass 2 (see [`link_band`]).
-    fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]);
+    /// Pass 3 (see [`offer_band`]).
+    fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]);
 }
 
 /// The baseline instruction set.
@@ -1079,8 +1140,8 @@ impl Kernels for Baseline {
     }
     fn count_backward(self, _: &Grid, _: (usize, usize), _: &[u64], _: &mut [u32]) {}
     const COUNTS_BACKWARD: bool = false;
-    fn link<E: PairEps>(self, x: &LinkInputs<'_>, eps: E, rows: (usize, usize), cand: &mut [u64]) {
-        link_band(x, eps, rows, cand)
+    fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]) {
+        offer_band(x, rows, cand)
     }
 }
 
@@ -1123,9 +1184,9 @@ impl Kernels for Avx2 {
         unsafe { avx2::count_backward(g, rows, bits, counts) }
     }
     const COUNTS_BACKWARD: bool = true;
-    fn link<E: PairEps>(self, x: &LinkInputs<'_>, _eps: E, rows: (usize, usize), cand: &mut [u64]) {
+    fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]) {
         // SAFETY: as above.
-        unsafe { avx2::link_band(x, rows, cand) }
+        unsafe { avx2::offer_band(x, rows, cand) }
     }
 }
 
@@ -1140,9 +1201,9 @@ impl Kernels for Avx512 {
         unsafe { avx512::count_backward(g, rows, bits, counts) }
     }
     const COUNTS_BACKWARD: bool = true;
-    fn link<E: PairEps>(self, x: &LinkInputs<'_>, _eps: E, rows: (usize, usize), cand: &mut [u64]) {
+    fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]) {
         // SAFETY: as above.
-        unsafe { avx512::link_band(x, rows, cand) }
+        unsafe { avx512::offer_band(x, rows, cand) }
     }
 }
 
@@ -1158,6 +1219,8 @@ struct Scratch {
     counts: Vec<u32>,
     core: Vec<u8>,
     cand: Vec<u64>,
+    runs: Vec<Run>,
+    near: Vec<u64>,
 }
 
 thread_local! {
@@ -1226,12 +1289,18 @@ fn run_grid<E: PairEps, K: Kernels>(
     // Each pixel's run replaces its count (read first); the pixel before is done by then.
     let runs = counts;
     let mut run_count = 0u32;
+    // Each run's row and columns, by run (at most one run per point; the last slot takes the
+    // writes of non-core points), and the first run of each row.
+    let run_list = refill(&mut scratch.runs, g.at.len() + 1, Run { row: 0, lo: 0, hi: 0 });
+    let spare = g.at.len();
+    let mut row_runs = vec![0usize; g.h + 1];
     // Branch-free (about half the points of a real mask are core, in no pattern a branch
-    // predictor learns); the previous pixel's flag and run stay in registers.
+    // predictor learns); the previous pixel's flag, run and run start stay in registers.
     for (r, span) in core_spans.iter_mut().enumerate() {
+        row_runs[r] = run_count as usize;
         let row_start = r * g.stride;
         let (mut lo, mut hi) = (usize::MAX, 0);
-        let (mut prev_l, mut prev_core, mut prev_run) = (usize::MAX, false, NO_RUN);
+        let (mut prev_l, mut prev_core, mut prev_run, mut start) = (usize::MAX, false, NO_RUN, 0);
         for &l in &g.at[g.row_at[r]..g.row_at[r + 1]] {
             let l = l as usize;
             let forward: u32 = bits[l * g.words..(l + 1) * g.words]
@@ -1246,32 +1315,51 @@ fn run_grid<E: PairEps, K: Kernels>(
             // Joins the run of the pixel before when that one is core and within ε (bit 0).
             let joined = g.row_bit & (prev_l == l - 1) & prev_core & (bits[(l - 1) * g.words] & 1 != 0);
             let run = if joined { prev_run } else { run_count };
+            start = if joined { start } else { c };
             run_count += u32::from(is_core & !joined);
             let run = if is_core { run } else { NO_RUN };
             runs[l] = run;
+            run_list[if is_core { run as usize } else { spare }] = Run {
+                row: r,
+                lo: start,
+                hi: c + 1,
+            };
             (prev_l, prev_core, prev_run) = (l, is_core, run);
         }
         *span = (lo, hi);
     }
-    // Pass 2: links between core neighbours, nearest core neighbour of the others.
+    row_runs[g.h] = run_count as usize;
+    // Pass 2: links between the runs of core neighbours.
     let sets = MinRootSets::new(run_count as usize);
+    link_runs(g, bits, &run_list[..run_count as usize], &row_runs, &sets);
+    // Pass 3: the nearest core neighbour of the others, for the pixels with a core pixel in their
+    // stencil box (`near`: the runs dilated by the box, one bit per pixel).
     let core: &[u8] = core;
+    let near_words = g.stride.div_ceil(64) + 1;
+    let near = refill(&mut scratch.near, g.h * near_words, 0);
+    for run in &run_list[..run_count as usize] {
+        let (from, to) = (run.lo.saturating_sub(g.cu), (run.hi + g.cu).min(g.stride));
+        for row in run.row.saturating_sub(g.cv)..(run.row + g.cv + 1).min(g.h) {
+            set_bits(&mut near[row * near_words..(row + 1) * near_words], from, to);
+        }
+    }
+    let near: &[u64] = near;
     let cand = refill(&mut scratch.cand, size + TAIL, u64::MAX);
-    {
-        let x = LinkInputs {
+    if run_count > 0 {
+        let x = OfferInputs {
             g,
             bits,
             core,
             core_spans: &core_spans,
-            runs,
-            sets: &sets,
+            near,
+            near_words,
         };
         for phase in &phases {
             let cw = carve(&mut *cand, g.stride, phase.iter().map(|&(f, _, l)| (f, l)));
             phase
                 .par_iter()
                 .zip(cw)
-                .for_each(|(&(f, e, _), cw)| kernels.link(&x, eps, (f, e), cw));
+                .for_each(|(&(f, e, _), cw)| kernels.offer(&x, (f, e), cw));
         }
     }
     for &(l, win) in &g.wide {

@@ -8,12 +8,12 @@
 //! - [`count_band`] sets the hit words (forward offsets);
 //! - [`count_backward`] counts each pixel's hits from the pixels behind it (the bit of offset `k`
 //!   in the word of the pixel `delta_k` before);
-//! - [`link_band`] unites the runs of forward core pairs and keeps for each non-core pixel its
-//!   nearest core neighbour among the pixels ahead (its own hit word) and behind (their words).
+//! - [`offer_band`] keeps for each non-core pixel its nearest core neighbour among the pixels
+//!   ahead (its own hit word) and behind (their words).
 //!
 //! They compute exactly what the portable sweeps compute: the same f32 expression for the squared
 //! distance and the radius (no FMA, `max` in the order of [`super::Eps`]), the same hit bits,
-//! counts, unions and nearest-core keys. The tests of the parent module run every instruction set
+//! counts and nearest-core keys. The tests of the parent module run every instruction set
 //! against the brute force.
 //!
 //! # Memory
@@ -26,7 +26,7 @@
 
 use std::arch::x86_64::*;
 
-use super::{Grid, LinkInputs, NO_RUN, PairEps};
+use super::{Grid, OfferInputs, PairEps};
 
 /// Lanes per chunk.
 const LANES: usize = 8;
@@ -289,10 +289,10 @@ pub(super) fn count_backward(g: &Grid, (first, end): (usize, usize), bits: &[u64
     }
 }
 
-/// Pass 2 over rows `[first, end)`, as [`super::link_band`] (`cand` holds the rows from `first`
+/// Pass 3 over rows `[first, end)`, as [`super::offer_band`] (`cand` holds the rows from `first`
 /// on; only the band's own rows are written).
 #[target_feature(enable = "avx2")]
-pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
+pub(super) fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
     let g = x.g;
     let base = first * g.stride;
     let cand_at = cand.as_mut_ptr();
@@ -302,92 +302,41 @@ pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: 
             let a = r * g.stride + c;
             // SAFETY: as in `count_band`.
             unsafe {
-                let own = words_x8(x.bits, a);
-                let ka = core_x8(x.core, a);
                 let pa = coords_x8(g, r, c);
                 // Non-core points of the chunk: they look for their nearest core neighbour.
-                let open = !ka & points_x8(pa.2);
-                let ahead = _mm256_or_si256(own.0, own.1);
-                let any_ahead = _mm256_testz_si256(ahead, ahead) == 0;
-                if !any_ahead && open == 0 {
+                let open = !core_x8(x.core, a) & points_x8(pa.2) & x.near_x8(r, c);
+                if open == 0 {
                     continue;
                 }
+                let own = words_x8(x.bits, a);
                 let mut nearest = Nearest::new();
-                // The runs last united from this chunk: most pairs repeat from offset to offset.
-                let mut last = (NO_RUN, NO_RUN);
-                if any_ahead {
-                    // Ahead: the partner `b = a + delta`.
-                    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                        if r + dv >= g.h {
-                            break;
-                        }
-                        let hit = test_bit_x8(own, k);
-                        if hit == 0 {
-                            continue;
-                        }
-                        let b = (a + dv * g.stride).wrapping_add_signed(du);
-                        let kb = core_x8(x.core, b);
-                        let link = hit & ka & kb;
-                        if link != 0 {
-                            unite(x, a, b, link, &mut last);
-                        }
-                        let to_a = hit & open & kb;
-                        if to_a != 0 {
-                            let d2 = dist2_x8(pa, coords_x8(g, r + dv, c.wrapping_add_signed(du)));
-                            nearest.offer(to_a, d2, b);
-                        }
+                // Ahead: the partner `b = a + delta`.
+                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+                    if r + dv >= g.h {
+                        break;
+                    }
+                    let b = (a + dv * g.stride).wrapping_add_signed(du);
+                    let to_a = test_bit_x8(own, k) & open & core_x8(x.core, b);
+                    if to_a != 0 {
+                        let d2 = dist2_x8(pa, coords_x8(g, r + dv, c.wrapping_add_signed(du)));
+                        nearest.offer(to_a, d2, b);
                     }
                 }
-                if open != 0 {
-                    // Behind: the pixel `p = a - delta`, whose word has bit `k` when it hits.
-                    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                        if dv > r {
-                            break;
-                        }
-                        let p = (a - dv * g.stride).wrapping_add_signed(-du);
-                        let to_a = test_bit_x8(words_x8(x.bits, p), k) & open & core_x8(x.core, p);
-                        if to_a != 0 {
-                            let d2 = dist2_x8(pa, coords_x8(g, r - dv, c.wrapping_add_signed(-du)));
-                            nearest.offer(to_a, d2, p);
-                        }
+                // Behind: the pixel `p = a - delta`, whose word has bit `k` when it hits.
+                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+                    if dv > r {
+                        break;
+                    }
+                    let p = (a - dv * g.stride).wrapping_add_signed(-du);
+                    let to_a = test_bit_x8(words_x8(x.bits, p), k) & open & core_x8(x.core, p);
+                    if to_a != 0 {
+                        let d2 = dist2_x8(pa, coords_x8(g, r - dv, c.wrapping_add_signed(-du)));
+                        nearest.offer(to_a, d2, p);
                     }
                 }
                 // The chunk's own pixels: nothing else writes them in this pass.
                 nearest.store(cand_at.wrapping_add(a - base).cast());
             }
-        }
-    }
-}
-
-/// Unites the runs of the `link` lanes of a chunk at `a` and its partners at `b`, skipping a lane
-/// whose lane before links the same two runs, and a pair equal to `last` (the pair last united,
-/// updated here).
-#[inline(always)]
-unsafe fn unite(x: &LinkInputs<'_>, a: usize, b: usize, link: u8, last: &mut (u32, u32)) {
-    // SAFETY: indices inside the buffers (module docs); AVX2.
-    let fresh = unsafe {
-        if link & (link << 1) != 0 {
-            let runs = x.runs.as_ptr();
-            let ra = _mm256_loadu_si256(runs.add(a).cast());
-            let ra_prev = _mm256_loadu_si256(runs.add(a - 1).cast());
-            let rb = _mm256_loadu_si256(runs.add(b).cast());
-            let rb_prev = _mm256_loadu_si256(runs.add(b - 1).cast());
-            let same = _mm256_and_si256(_mm256_cmpeq_epi32(ra, ra_prev), _mm256_cmpeq_epi32(rb, rb_prev));
-            let same = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u8;
-            link & !((link << 1) & same)
-        } else {
-            link
-        }
-    };
-    let mut m = fresh;
-    while m != 0 {
-        let i = m.trailing_zeros() as usize;
-        m &= m - 1;
-        let pair = (x.runs[a + i], x.runs[b + i]);
-        debug_assert!(pair.0 != NO_RUN && pair.1 != NO_RUN);
-        if pair != *last {
-            x.sets.union_quick(pair.0, pair.1);
-            *last = pair;
         }
     }
 }

@@ -10,12 +10,12 @@
 //! - [`count_band`] sets the hit words (forward offsets);
 //! - [`count_backward`] counts each pixel's hits from the pixels behind it (the bit of offset `k`
 //!   in the word of the pixel `delta_k` before);
-//! - [`link_band`] unites the runs of forward core pairs and keeps for each non-core pixel its
-//!   nearest core neighbour among the pixels ahead (its own hit word) and behind (their words).
+//! - [`offer_band`] keeps for each non-core pixel its nearest core neighbour among the pixels
+//!   ahead (its own hit word) and behind (their words).
 //!
 //! They compute exactly what the portable sweeps compute: the same f32 expression for the squared
 //! distance and the radius (no FMA, `max` in the order of [`super::Eps`]), the same hit bits,
-//! counts, unions and nearest-core keys. The tests of the parent module run every instruction set
+//! counts and nearest-core keys. The tests of the parent module run every instruction set
 //! against the brute force.
 //!
 //! # Memory
@@ -26,7 +26,7 @@
 
 use std::arch::x86_64::*;
 
-use super::{Grid, LinkInputs, NO_RUN, PairEps};
+use super::{Grid, OfferInputs, PairEps};
 
 /// The lanes of a chunk at column `c` of a row whose selected span ends at `hi`.
 #[inline(always)]
@@ -260,10 +260,10 @@ pub(super) fn count_backward(g: &Grid, (first, end): (usize, usize), bits: &[u64
     }
 }
 
-/// Pass 2 over rows `[first, end)`, as [`super::link_band`] (`cand` holds the rows from `first`
+/// Pass 3 over rows `[first, end)`, as [`super::offer_band`] (`cand` holds the rows from `first`
 /// on; only the band's own rows are written).
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq")]
-pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
+pub(super) fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
     let g = x.g;
     let base = first * g.stride;
     let cand_at = cand.as_mut_ptr().cast::<i64>();
@@ -274,101 +274,41 @@ pub(super) fn link_band(x: &LinkInputs<'_>, (first, end): (usize, usize), cand: 
             let a = r * g.stride + c;
             // SAFETY: as in `count_band`.
             unsafe {
-                let own = words_x16(x.bits, a, valid);
-                let ka = core_x16(x.core, a) & valid;
                 let pa = coords_x16(g, r, c);
                 // Non-core points of the chunk: they look for their nearest core neighbour.
-                let open = valid & !ka & _mm512_cmp_ps_mask(pa.2, pa.2, _CMP_ORD_Q);
-                let any_ahead = _mm512_test_epi64_mask(own.0, own.0) | _mm512_test_epi64_mask(own.1, own.1);
-                if any_ahead == 0 && open == 0 {
+                let open = valid & !core_x16(x.core, a) & _mm512_cmp_ps_mask(pa.2, pa.2, _CMP_ORD_Q);
+                if open == 0 {
                     continue;
                 }
-                // Distances only for offsets that offer a candidate to some lane.
+                let own = words_x16(x.bits, a, valid);
                 let mut nearest = Nearest::new();
-                // The runs last united from this chunk: most pairs repeat from offset to offset.
-                let mut last = (NO_RUN, NO_RUN);
-                if any_ahead != 0 && open == 0 {
-                    // Ahead, all core or without points: links only.
-                    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                        if r + dv >= g.h {
-                            break;
-                        }
-                        let b = (a + dv * g.stride).wrapping_add_signed(du);
-                        let link = test_bit_x16(own, k) & ka & core_x16(x.core, b);
-                        if link != 0 {
-                            unite(x, a, b, link, &mut last);
-                        }
+                // Ahead: the partner `b = a + delta`.
+                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+                    if r + dv >= g.h {
+                        break;
                     }
-                } else if any_ahead != 0 {
-                    // Ahead: the partner `b = a + delta`.
-                    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                        if r + dv >= g.h {
-                            break;
-                        }
-                        let hit = test_bit_x16(own, k);
-                        let b = (a + dv * g.stride).wrapping_add_signed(du);
-                        let kb = core_x16(x.core, b);
-                        let link = hit & ka & kb;
-                        if link != 0 {
-                            unite(x, a, b, link, &mut last);
-                        }
-                        let to_a = hit & open & kb;
-                        if to_a != 0 {
-                            let d2 = dist2_x16(pa, coords_x16(g, r + dv, c.wrapping_add_signed(du)));
-                            nearest.offer(to_a, d2, b);
-                        }
+                    let b = (a + dv * g.stride).wrapping_add_signed(du);
+                    let to_a = test_bit_x16(own, k) & open & core_x16(x.core, b);
+                    if to_a != 0 {
+                        let d2 = dist2_x16(pa, coords_x16(g, r + dv, c.wrapping_add_signed(du)));
+                        nearest.offer(to_a, d2, b);
                     }
                 }
-                if open != 0 {
-                    // Behind: the pixel `p = a - delta`, whose word has bit `k` when it hits.
-                    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                        if dv > r {
-                            break;
-                        }
-                        let p = (a - dv * g.stride).wrapping_add_signed(-du);
-                        let to_a =
-                            test_bit_x16(words_x16(x.bits, p, u16::MAX), k) & open & core_x16(x.core, p);
-                        if to_a != 0 {
-                            let d2 = dist2_x16(pa, coords_x16(g, r - dv, c.wrapping_add_signed(-du)));
-                            nearest.offer(to_a, d2, p);
-                        }
+                // Behind: the pixel `p = a - delta`, whose word has bit `k` when it hits.
+                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+                    if dv > r {
+                        break;
+                    }
+                    let p = (a - dv * g.stride).wrapping_add_signed(-du);
+                    let to_a = test_bit_x16(words_x16(x.bits, p, u16::MAX), k) & open & core_x16(x.core, p);
+                    if to_a != 0 {
+                        let d2 = dist2_x16(pa, coords_x16(g, r - dv, c.wrapping_add_signed(-du)));
+                        nearest.offer(to_a, d2, p);
                     }
                 }
                 // The chunk's own lanes: nothing else writes them in this pass.
                 nearest.store(cand_at.wrapping_add(a - base), valid);
             }
-        }
-    }
-}
-
-/// Unites the runs of the `link` lanes of a chunk at `a` and its partners at `b`, skipping a lane
-/// whose lane before links the same two runs, and a pair equal to `last` (the pair last united,
-/// updated here).
-#[inline(always)]
-unsafe fn unite(x: &LinkInputs<'_>, a: usize, b: usize, link: u16, last: &mut (u32, u32)) {
-    // SAFETY: indices inside the buffers (module docs); AVX-512F.
-    let fresh = unsafe {
-        if link & (link << 1) != 0 {
-            let runs = x.runs.as_ptr();
-            let ra = _mm512_loadu_si512(runs.add(a).cast());
-            let ra_prev = _mm512_loadu_si512(runs.add(a - 1).cast());
-            let rb = _mm512_loadu_si512(runs.add(b).cast());
-            let rb_prev = _mm512_loadu_si512(runs.add(b - 1).cast());
-            let same = _mm512_cmpeq_epi32_mask(ra, ra_prev) & _mm512_cmpeq_epi32_mask(rb, rb_prev);
-            link & !((link << 1) & same)
-        } else {
-            link
-        }
-    };
-    let mut m = fresh;
-    while m != 0 {
-        let i = m.trailing_zeros() as usize;
-        m &= m - 1;
-        let pair = (x.runs[a + i], x.runs[b + i]);
-        debug_assert!(pair.0 != NO_RUN && pair.1 != NO_RUN);
-        if pair != *last {
-            x.sets.union_quick(pair.0, pair.1);
-            *last = pair;
         }
     }
 }
