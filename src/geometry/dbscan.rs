@@ -898,6 +898,8 @@ struct OfferInputs<'a> {
     /// the stencil box around the pixel (a superset of the pixels with a core neighbour there).
     near: &'a [u64],
     near_words: usize,
+    /// Per core pixel, its cluster's representative (the root run of its set); `NO_RUN` elsewhere.
+    reps: &'a [u32],
 }
 
 impl OfferInputs<'_> {
@@ -1039,6 +1041,28 @@ fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand: &mut [u64
             }
         }
     }
+}
+
+/// The nearest core neighbour of pixel `l` among its stencil partners (ahead: its own hit bits;
+/// behind: the bits of the pixels before it), as a key of [`offer_key`] (`u64::MAX`: none).
+fn stencil_nearest(g: &Grid, bits: &[u64], core: &[u8], l: usize) -> u64 {
+    let mut key = u64::MAX;
+    let row = l / g.stride;
+    for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+        let bit = |at: usize| (bits[at * g.words + k / WORD] >> (k % WORD)) & 1 != 0;
+        let delta = dv * g.stride;
+        let ahead = (l + delta).wrapping_add_signed(du);
+        if row + dv < g.h && bit(l) && core[ahead] != 0 {
+            offer_key(&mut key, g.d2(l, ahead), ahead);
+        }
+        if dv <= row {
+            let behind = (l - delta).wrapping_add_signed(-du);
+            if bit(behind) && core[behind] != 0 {
+                offer_key(&mut key, g.d2(l, behind), behind);
+            }
+        }
+    }
+    key
 }
 
 /// A run: a row's maximal segment `lo..hi` (buffer columns) of core pixels, each within ε of the
@@ -1240,6 +1264,12 @@ const NO_BOUND: u8 = u8::MAX;
 /// Marks a run that is no core pixel's.
 const NO_RUN: u32 = u32::MAX;
 
+/// A candidate key `CLUSTER_KEY | run`: the pixel belongs to the cluster of representative run
+/// `run` (the only cluster among its core neighbours), rather than a nearest-core key
+/// `(squared distance bits << 32) | buffer index`, whose bit 63 is clear (the distance is not
+/// negative).
+const CLUSTER_KEY: u64 = 1 << 63;
+
 /// The whole organized DBSCAN on a grid, with the band sweeps of `kernels`.
 fn run_grid<E: PairEps, K: Kernels>(
     g: &Grid,
@@ -1329,9 +1359,26 @@ fn run_grid<E: PairEps, K: Kernels>(
         *span = (lo, hi);
     }
     row_runs[g.h] = run_count as usize;
-    // Pass 2: links between the runs of core neighbours.
+    // Pass 2: links between the runs of core neighbours, then those of the wide core points
+    // beyond the stencil. The clusters are final after it.
     let sets = MinRootSets::new(run_count as usize);
     link_runs(g, bits, &run_list[..run_count as usize], &row_runs, &sets);
+    for &(l, win) in &g.wide {
+        if core[l] == 0 {
+            continue;
+        }
+        for q in g.far_window(l, win) {
+            if core[q] != 0 && g.d2(l, q) <= eps.eps2(g.zs[l], g.zs[q]) {
+                sets.union(runs[l], runs[q]);
+            }
+        }
+    }
+    // Each core pixel's run becomes its cluster's representative (the root run).
+    for (id, run) in run_list[..run_count as usize].iter().enumerate() {
+        let at = run.row * g.stride;
+        runs[at + run.lo..at + run.hi].fill(sets.find(id as u32));
+    }
+    let runs: &[u32] = runs;
     // Pass 3: the nearest core neighbour of the others, for the pixels with a core pixel in their
     // stencil box (`near`: the runs dilated by the box, one bit per pixel).
     let core: &[u8] = core;
@@ -1353,6 +1400,7 @@ fn run_grid<E: PairEps, K: Kernels>(
             core_spans: &core_spans,
             near,
             near_words,
+            reps: runs,
         };
         for phase in &phases {
             let cw = carve(&mut *cand, g.stride, phase.iter().map(|&(f, _, l)| (f, l)));
@@ -1362,18 +1410,20 @@ fn run_grid<E: PairEps, K: Kernels>(
                 .for_each(|(&(f, e, _), cw)| kernels.offer(&x, (f, e), cw));
         }
     }
+    // The wide non-core points: their nearest core neighbour in the stencil (pass 3 may have
+    // kept any core neighbour of the cluster instead), then beyond it.
     for &(l, win) in &g.wide {
+        if core[l] != 0 {
+            continue;
+        }
+        cand[l] = stencil_nearest(g, bits, core, l);
         for q in g.far_window(l, win) {
             if core[q] == 0 {
                 continue;
             }
             let d2 = g.d2(l, q);
             if d2 <= eps.eps2(g.zs[l], g.zs[q]) {
-                if core[l] != 0 {
-                    sets.union(runs[l], runs[q]);
-                } else {
-                    offer_key(&mut cand[l], d2, q);
-                }
+                offer_key(&mut cand[l], d2, q);
             }
         }
     }
@@ -1401,13 +1451,20 @@ fn run_grid<E: PairEps, K: Kernels>(
     for (k, &l) in g.at.iter().enumerate() {
         let l = l as usize;
         let is = core[l] != 0;
-        let j = if is || cand[l] == u64::MAX {
+        let key = cand[l];
+        let j = if is || key == u64::MAX {
             l
         } else {
-            (cand[l] & 0xFFFF_FFFF) as usize
+            (key & 0xFFFF_FFFF) as usize
+        };
+        // A cluster key names the representative run itself.
+        let run = if !is && key != u64::MAX && key & CLUSTER_KEY != 0 {
+            (key & 0xFFFF_FFFF) as u32
+        } else {
+            runs[j]
         };
         is_core[k] = is;
-        labels[k] = run_label[runs[j].wrapping_add(1) as usize];
+        labels[k] = run_label[run.wrapping_add(1) as usize];
     }
     // Sizes by counting labels shifted by one (noise in slot 0), in four interleaved tables so
     // that consecutive equal labels do not wait on each other's increments.

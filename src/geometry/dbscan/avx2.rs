@@ -8,8 +8,9 @@
 //! - [`count_band`] sets the hit words (forward offsets);
 //! - [`count_backward`] counts each pixel's hits from the pixels behind it (the bit of offset `k`
 //!   in the word of the pixel `delta_k` before);
-//! - [`offer_band`] keeps for each non-core pixel its nearest core neighbour among the pixels
-//!   ahead (its own hit word) and behind (their words).
+//! - [`offer_band`] finds for each non-core pixel a core neighbour of its cluster (the nearest
+//!   when they are in several) among the pixels ahead (its own hit word) and behind (their
+//!   words).
 //!
 //! They compute exactly what the portable sweeps compute: the same f32 expression for the squared
 //! distance and the radius (no FMA, `max` in the order of [`super::Eps`]), the same hit bits,
@@ -195,11 +196,11 @@ impl Nearest {
         }
     }
 
-    /// Stores the 8 lanes at `p` as keys `(d2 bits << 32) | index`, `u64::MAX` (no candidate)
-    /// where none was offered.
+    /// The 8 lanes as keys `(d2 bits << 32) | index`, `u64::MAX` (no candidate) where none was
+    /// offered.
     #[inline(always)]
-    unsafe fn store(&self, p: *mut __m256i) {
-        // SAFETY: AVX2; the caller owns the 8 slots at `p`.
+    unsafe fn keys(&self) -> (__m256i, __m256i) {
+        // SAFETY: AVX2.
         unsafe {
             let none = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_EQ_OQ>(
                 self.d2,
@@ -207,8 +208,7 @@ impl Nearest {
             ));
             let (lo, hi) = join_x8(self.at, _mm256_castps_si256(self.d2));
             let (none_lo, none_hi) = join_x8(none, none);
-            _mm256_storeu_si256(p, _mm256_or_si256(lo, none_lo));
-            _mm256_storeu_si256(p.add(1), _mm256_or_si256(hi, none_hi));
+            (_mm256_or_si256(lo, none_lo), _mm256_or_si256(hi, none_hi))
         }
     }
 }
@@ -290,7 +290,13 @@ pub(super) fn count_backward(g: &Grid, (first, end): (usize, usize), bits: &[u64
 }
 
 /// Pass 3 over rows `[first, end)`, as [`super::offer_band`] (`cand` holds the rows from `first`
-/// on; only the band's own rows are written).
+/// on; only the band's own rows are written), after pass 2 has made the clusters final: a
+/// non-core pixel whose core neighbours all lie in one cluster (the usual case) belongs to it
+/// whichever is nearest, so it is given that cluster's representative run (a key
+/// `CLUSTER_KEY | run`, see [`super::CLUSTER_KEY`]), found without a distance: the smallest and
+/// largest representative among its hit partners agree. Only a pixel with core neighbours in
+/// several clusters gets its nearest by the distances (squared distance and index, as
+/// [`super::offer_key`] keeps them). No branch per offset: every lane of every offset is folded.
 #[target_feature(enable = "avx2")]
 pub(super) fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand: &mut [u64]) {
     let g = x.g;
@@ -298,45 +304,128 @@ pub(super) fn offer_band(x: &OfferInputs<'_>, (first, end): (usize, usize), cand
     let cand_at = cand.as_mut_ptr();
     for r in first..end {
         let (lo, hi) = g.spans[r];
+        // Offsets are sorted by row offset: those whose partner row is inside the grid.
+        let ahead = g.offsets.partition_point(|&(_, dv)| r + dv < g.h);
+        let behind = g.offsets.partition_point(|&(_, dv)| dv <= r);
         for c in (lo..hi).step_by(LANES) {
             let a = r * g.stride + c;
             // SAFETY: as in `count_band`.
             unsafe {
                 let pa = coords_x8(g, r, c);
-                // Non-core points of the chunk: they look for their nearest core neighbour.
+                // Non-core points of the chunk with a core pixel in their stencil box.
                 let open = !core_x8(x.core, a) & points_x8(pa.2) & x.near_x8(r, c);
                 if open == 0 {
                     continue;
                 }
                 let own = words_x8(x.bits, a);
-                let mut nearest = Nearest::new();
-                // Ahead: the partner `b = a + delta`.
-                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                    if r + dv >= g.h {
-                        break;
-                    }
+                // Per lane, over the hit partners: the largest `rep + 1` (0 for a partner that is
+                // not core, as `NO_RUN + 1` wraps to 0), and the smallest `rep + 1 - 1` (which
+                // wraps to `u32::MAX` for a partner that is not core).
+                let one = _mm256_set1_epi32(1);
+                let (mut most, mut least) = (_mm256_setzero_si256(), _mm256_set1_epi32(-1));
+                for (k, &(du, dv)) in g.offsets[..ahead].iter().enumerate() {
                     let b = (a + dv * g.stride).wrapping_add_signed(du);
-                    let to_a = test_bit_x8(own, k) & open & core_x8(x.core, b);
-                    if to_a != 0 {
-                        let d2 = dist2_x8(pa, coords_x8(g, r + dv, c.wrapping_add_signed(du)));
-                        nearest.offer(to_a, d2, b);
-                    }
+                    let rep1 = _mm256_add_epi32(load_x8(x.reps, b), one);
+                    let v = _mm256_and_si256(rep1, bit_lanes_x8(own, k));
+                    most = _mm256_max_epu32(most, v);
+                    least = _mm256_min_epu32(least, _mm256_sub_epi32(v, one));
                 }
-                // Behind: the pixel `p = a - delta`, whose word has bit `k` when it hits.
-                for (k, &(du, dv)) in g.offsets.iter().enumerate() {
-                    if dv > r {
-                        break;
-                    }
+                for (k, &(du, dv)) in g.offsets[..behind].iter().enumerate() {
                     let p = (a - dv * g.stride).wrapping_add_signed(-du);
-                    let to_a = test_bit_x8(words_x8(x.bits, p), k) & open & core_x8(x.core, p);
-                    if to_a != 0 {
-                        let d2 = dist2_x8(pa, coords_x8(g, r - dv, c.wrapping_add_signed(-du)));
-                        nearest.offer(to_a, d2, p);
-                    }
+                    let rep1 = _mm256_add_epi32(load_x8(x.reps, p), one);
+                    let v = _mm256_and_si256(rep1, bit_lanes_x8(words_x8(x.bits, p), k));
+                    most = _mm256_max_epu32(most, v);
+                    least = _mm256_min_epu32(least, _mm256_sub_epi32(v, one));
+                }
+                // One cluster: the key `CLUSTER_KEY | rep`; no core neighbour: `u64::MAX`.
+                let rep = _mm256_sub_epi32(most, one);
+                let none = _mm256_cmpeq_epi32(most, _mm256_setzero_si256());
+                let flag = _mm256_set1_epi32((super::CLUSTER_KEY >> 32) as i32);
+                let (k_lo, k_hi) = join_x8(rep, flag);
+                let (n_lo, n_hi) = join_x8(none, none);
+                let mut keys = (_mm256_or_si256(k_lo, n_lo), _mm256_or_si256(k_hi, n_hi));
+                // Several clusters: a core neighbour whose representative is not the largest.
+                let same = _mm256_or_si256(none, _mm256_cmpeq_epi32(rep, least));
+                let several = !(_mm256_movemask_ps(_mm256_castsi256_ps(same)) as u8) & open;
+                if several != 0 {
+                    let near = nearest_x8(x, (r, c), pa, own, several).keys();
+                    let (m_lo, m_hi) = join_x8(lane_mask(several), lane_mask(several));
+                    keys = (
+                        _mm256_blendv_epi8(keys.0, near.0, m_lo),
+                        _mm256_blendv_epi8(keys.1, near.1, m_hi),
+                    );
                 }
                 // The chunk's own pixels: nothing else writes them in this pass.
-                nearest.store(cand_at.wrapping_add(a - base).cast());
+                let p = cand_at.wrapping_add(a - base).cast::<__m256i>();
+                _mm256_storeu_si256(p, keys.0);
+                _mm256_storeu_si256(p.wrapping_add(1), keys.1);
             }
         }
+    }
+}
+
+/// The 8 u32 values from index `at`.
+#[inline(always)]
+unsafe fn load_x8(v: &[u32], at: usize) -> __m256i {
+    debug_assert!(at + LANES <= v.len());
+    // SAFETY: `at + 8 <= len` (the tail); AVX2.
+    unsafe { _mm256_loadu_si256(v.as_ptr().add(at).cast()) }
+}
+
+/// All ones in the 32-bit lanes whose hit word has bit `k`, zero in the others.
+#[inline(always)]
+unsafe fn bit_lanes_x8((lo, hi): (__m256i, __m256i), k: usize) -> __m256i {
+    // SAFETY: AVX2.
+    unsafe {
+        let bit = _mm256_set1_epi64x(1i64 << k);
+        let (lo, hi) = (
+            _mm256_cmpeq_epi64(_mm256_and_si256(lo, bit), bit),
+            _mm256_cmpeq_epi64(_mm256_and_si256(hi, bit), bit),
+        );
+        // 32-bit lanes [0, 4, 1, 5, 2, 6, 3, 7] (both halves of a 64-bit mask are equal), then in
+        // lane order.
+        let mixed = _mm256_blend_epi32::<0b1010_1010>(lo, hi);
+        _mm256_permutevar8x32_epi32(mixed, _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7))
+    }
+}
+
+/// The nearest core neighbour of the lanes of `open` of the chunk at row `r`, column `c` (points
+/// `pa`, hit words `own`), by squared distance and index.
+#[inline(always)]
+unsafe fn nearest_x8(
+    x: &OfferInputs<'_>,
+    (r, c): (usize, usize),
+    pa: (__m256, __m256, __m256),
+    own: (__m256i, __m256i),
+    open: u8,
+) -> Nearest {
+    let g = x.g;
+    let a = r * g.stride + c;
+    // SAFETY: as in `count_band`.
+    unsafe {
+        let mut nearest = Nearest::new();
+        for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+            if r + dv >= g.h {
+                break;
+            }
+            let b = (a + dv * g.stride).wrapping_add_signed(du);
+            let to_a = test_bit_x8(own, k) & open & core_x8(x.core, b);
+            if to_a != 0 {
+                let d2 = dist2_x8(pa, coords_x8(g, r + dv, c.wrapping_add_signed(du)));
+                nearest.offer(to_a, d2, b);
+            }
+        }
+        for (k, &(du, dv)) in g.offsets.iter().enumerate() {
+            if dv > r {
+                break;
+            }
+            let p = (a - dv * g.stride).wrapping_add_signed(-du);
+            let to_a = test_bit_x8(words_x8(x.bits, p), k) & open & core_x8(x.core, p);
+            if to_a != 0 {
+                let d2 = dist2_x8(pa, coords_x8(g, r - dv, c.wrapping_add_signed(-du)));
+                nearest.offer(to_a, d2, p);
+            }
+        }
+        nearest
     }
 }
