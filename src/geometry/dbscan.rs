@@ -424,6 +424,36 @@ fn window_scale_parts(z: f32, reach_m: f64) -> (f64, bool) {
     (r / (z - r), z > r)
 }
 
+/// A direct-mapped cache of [`window_scale_parts`] by the depth's bits.
+struct ScaleCache {
+    keys: Vec<u32>,
+    values: Vec<(f64, bool)>,
+}
+
+impl ScaleCache {
+    const SLOTS: usize = 1024;
+
+    fn new() -> Self {
+        // NaN bits never come from a selected point (its depth is positive): an empty slot.
+        Self {
+            keys: vec![f32::NAN.to_bits(); Self::SLOTS],
+            values: vec![(0.0, false); Self::SLOTS],
+        }
+    }
+
+    /// The value for depth `z`, computed by `f` on a miss.
+    #[inline(always)]
+    fn get(&mut self, z: f32, f: impl Fn(f32) -> (f64, bool)) -> (f64, bool) {
+        let bits = z.to_bits();
+        let slot = ((bits ^ (bits >> 10)) as usize) & (Self::SLOTS - 1);
+        if self.keys[slot] != bits {
+            self.keys[slot] = bits;
+            self.values[slot] = f(z);
+        }
+        self.values[slot]
+    }
+}
+
 /// Window half-widths from the axis factors and [`window_scale`] `t`.
 #[inline(always)]
 fn radius_from_scale(fu: f64, fv: f64, t: f64) -> (u32, u32) {
@@ -623,6 +653,10 @@ impl Grid {
         let ray2 = |ray: f32| f64::from(ray) * f64::from(ray);
         let max_rx2 = ray2(g.rx[PAD]).max(ray2(g.rx[PAD + w - 1]));
         let row_norm: Vec<f64> = g.ry.iter().map(|&ry| (1.0 + max_rx2 + ray2(ry)).sqrt()).collect();
+        // Depths are quantised (1 mm for the D4xx at the default depth unit), so a mask holds a
+        // few hundred distinct ones: their window scales are remembered rather than divided out
+        // again for every point.
+        let mut scales = ScaleCache::new();
         // Points per bucket, and the bucket's largest ellipse bound: summed and kept for a run
         // of points of one bucket (the usual case) and folded in when the bucket changes, so
         // the loop carries no dependency through memory.
@@ -663,7 +697,7 @@ impl Grid {
                 g.at.push(l as u32);
                 // Branch-free (depths change from pixel to pixel in no pattern a branch
                 // predictor learns): `bucket` and `e` are only used where `bounded`.
-                let (t, bounded) = window_scale_parts(p.z, eps.reach(p.z));
+                let (t, bounded) = scales.get(p.z, |z| window_scale_parts(z, eps.reach(z)));
                 // The floors of these are the window half-sizes (`radius_from_scale`). Plain
                 // comparisons (the values are finite and positive where used): `f64::max`
                 // spends instructions on NaN.
@@ -1103,36 +1137,48 @@ fn link_runs(g: &Grid, bits: &[u64], runs: &[Run], row_runs: &[usize], sets: &Mi
             lo
         }
     };
-    for (ia, a_run) in runs.iter().enumerate() {
+    for r in 0..g.h {
+        let row_a = row_runs[r]..row_runs[r + 1];
+        if row_a.is_empty() {
+            continue;
+        }
         for &(dv, k0, du_lo, du_hi) in &rows {
-            let r2 = a_run.row + dv;
+            let r2 = r + dv;
             if r2 >= g.h {
                 break;
             }
-            // Partner columns of `A`'s pixels at this row offset.
-            let (reach_lo, reach_hi) = (a_run.lo as isize + du_lo, a_run.hi as isize - 1 + du_hi);
-            let row2 = &runs[row_runs[r2]..row_runs[r2 + 1]];
-            let first = row2.partition_point(|b| (b.hi as isize) <= reach_lo);
-            for (j, b_run) in row2[first..].iter().enumerate() {
-                if b_run.lo as isize > reach_hi {
-                    break;
+            let row_b = row_runs[r2]..row_runs[r2 + 1];
+            // The runs of a row are in column order, so the first run of row `r2` within reach
+            // only moves forward as `A` does.
+            let mut first = row_b.start;
+            for ia in row_a.clone() {
+                let a_run = runs[ia];
+                // Partner columns of `A`'s pixels at this row offset.
+                let (reach_lo, reach_hi) = (a_run.lo as isize + du_lo, a_run.hi as isize - 1 + du_hi);
+                while first < row_b.end && runs[first].hi as isize <= reach_lo {
+                    first += 1;
                 }
-                let ib = row_runs[r2] + first + j;
-                if sets.find(ia as u32) == sets.find(ib as u32) {
-                    continue;
-                }
-                let (b_lo, b_hi) = (b_run.lo as isize, b_run.hi as isize - 1);
-                let from = (a_run.lo as isize).max(b_lo - du_hi);
-                let to = (a_run.hi as isize - 1).min(b_hi - du_lo);
-                let base = a_run.row * g.stride;
-                let linked = (from..=to).any(|col| {
-                    let (lo, hi) = ((b_lo - col).max(du_lo), (b_hi - col).min(du_hi));
-                    let shift = k0 as isize + (lo - du_lo);
-                    let mask = ((1u128 << (hi - lo + 1)) - 1) << shift;
-                    word(base + col as usize) & mask != 0
-                });
-                if linked {
-                    sets.union(ia as u32, ib as u32);
+                for ib in first..row_b.end {
+                    let b_run = runs[ib];
+                    if b_run.lo as isize > reach_hi {
+                        break;
+                    }
+                    if sets.find(ia as u32) == sets.find(ib as u32) {
+                        continue;
+                    }
+                    let (b_lo, b_hi) = (b_run.lo as isize, b_run.hi as isize - 1);
+                    let from = (a_run.lo as isize).max(b_lo - du_hi);
+                    let to = (a_run.hi as isize - 1).min(b_hi - du_lo);
+                    let base = r * g.stride;
+                    let linked = (from..=to).any(|col| {
+                        let (lo, hi) = ((b_lo - col).max(du_lo), (b_hi - col).min(du_hi));
+                        let shift = k0 as isize + (lo - du_lo);
+                        let mask = ((1u128 << (hi - lo + 1)) - 1) << shift;
+                        word(base + col as usize) & mask != 0
+                    });
+                    if linked {
+                        sets.union(ia as u32, ib as u32);
+                    }
                 }
             }
         }
