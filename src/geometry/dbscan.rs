@@ -1101,11 +1101,12 @@ fn stencil_nearest(g: &Grid, bits: &[u64], core: &[u8], l: usize) -> u64 {
 
 /// A run: a row's maximal segment `lo..hi` (buffer columns) of core pixels, each within ε of the
 /// next (bit 0, offset (1, 0)).
+/// Fields are u32 (grids are far smaller) to keep the per-point store small.
 #[derive(Clone, Copy)]
 struct Run {
-    row: usize,
-    lo: usize,
-    hi: usize,
+    row: u32,
+    lo: u32,
+    hi: u32,
 }
 
 /// Pass 2: unites every two runs that hold a pair of neighbours (which are then both core).
@@ -1196,6 +1197,9 @@ trait Kernels: Copy + Send + Sync {
     fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]);
     /// Whether [`Kernels::count_backward`] is needed (else `count` counts for the partners).
     const COUNTS_BACKWARD: bool;
+    /// Whether the counts hold each pixel's forward hits too (else they are the bits of its
+    /// hit words).
+    const COUNTS_FORWARD: bool = false;
     /// Pass 3 (see [`offer_band`]).
     fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]);
 }
@@ -1245,15 +1249,17 @@ impl Avx512 {
 
 #[cfg(target_arch = "x86_64")]
 impl Kernels for Avx2 {
-    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], _: &mut [u32]) {
+    fn count<E: PairEps>(self, g: &Grid, eps: E, rows: (usize, usize), bits: &mut [u64], counts: &mut [u32]) {
         // SAFETY: `Avx2` exists only where the CPU has AVX2 (`detect`).
-        unsafe { avx2::count_band(g, eps, rows, bits) }
+        unsafe { avx2::count_band(g, eps, rows, bits, counts) }
     }
     fn count_backward(self, g: &Grid, rows: (usize, usize), bits: &[u64], counts: &mut [u32]) {
         // SAFETY: as above.
         unsafe { avx2::count_backward(g, rows, bits, counts) }
     }
     const COUNTS_BACKWARD: bool = true;
+    // Without POPCNT in the baseline target, counting in the sweep is cheaper than popcounts.
+    const COUNTS_FORWARD: bool = true;
     fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]) {
         // SAFETY: as above.
         unsafe { avx2::offer_band(x, rows, cand) }
@@ -1379,10 +1385,13 @@ fn run_grid<E: PairEps, K: Kernels>(
         let (mut prev_l, mut prev_core, mut prev_run, mut start) = (usize::MAX, false, NO_RUN, 0);
         for &l in &g.at[g.row_at[r]..g.row_at[r + 1]] {
             let l = l as usize;
-            let forward: u32 = bits[l * g.words..(l + 1) * g.words]
-                .iter()
-                .map(|w| w.count_ones())
-                .sum();
+            let forward: u32 = if K::COUNTS_FORWARD {
+                0
+            } else if g.words == 1 {
+                bits[l].count_ones()
+            } else {
+                bits[2 * l].count_ones() + bits[2 * l + 1].count_ones()
+            };
             let is_core = 1 + (runs[l] + forward) as usize >= mu;
             core[l] = u8::from(is_core);
             let c = l - row_start;
@@ -1396,9 +1405,9 @@ fn run_grid<E: PairEps, K: Kernels>(
             let run = if is_core { run } else { NO_RUN };
             runs[l] = run;
             run_list[if is_core { run as usize } else { spare }] = Run {
-                row: r,
-                lo: start,
-                hi: c + 1,
+                row: r as u32,
+                lo: start as u32,
+                hi: (c + 1) as u32,
             };
             (prev_l, prev_core, prev_run) = (l, is_core, run);
         }
@@ -1421,8 +1430,8 @@ fn run_grid<E: PairEps, K: Kernels>(
     }
     // Each core pixel's run becomes its cluster's representative (the root run).
     for (id, run) in run_list[..run_count as usize].iter().enumerate() {
-        let at = run.row * g.stride;
-        runs[at + run.lo..at + run.hi].fill(sets.find(id as u32));
+        let at = run.row as usize * g.stride;
+        runs[at + run.lo as usize..at + run.hi as usize].fill(sets.find(id as u32));
     }
     let runs: &[u32] = runs;
     // Pass 3: the nearest core neighbour of the others, for the pixels with a core pixel in their
@@ -1431,8 +1440,9 @@ fn run_grid<E: PairEps, K: Kernels>(
     let near_words = g.stride.div_ceil(64) + 1;
     let near = refill(&mut scratch.near, g.h * near_words, 0);
     for run in &run_list[..run_count as usize] {
-        let (from, to) = (run.lo.saturating_sub(g.cu), (run.hi + g.cu).min(g.stride));
-        for row in run.row.saturating_sub(g.cv)..(run.row + g.cv + 1).min(g.h) {
+        let (lo, hi, row) = (run.lo as usize, run.hi as usize, run.row as usize);
+        let (from, to) = (lo.saturating_sub(g.cu), (hi + g.cu).min(g.stride));
+        for row in row.saturating_sub(g.cv)..(row + g.cv + 1).min(g.h) {
             set_bits(&mut near[row * near_words..(row + 1) * near_words], from, to);
         }
     }
@@ -1640,14 +1650,22 @@ pub fn dbscan_organized(
     validate(params)?;
     let n = sel.len();
     let n_max = cloud.points().len();
-    if let Some(&bad) = sel.indices.iter().find(|&&i| !cloud.is_valid(i as usize)) {
-        return Err(GeometryError::BadLength {
-            what: "selection (an index is out of range or has no depth)",
-            got: bad as usize,
-            expected: n_max,
-        });
+    // One branch-free pass finds whether anything is wrong; only then is the error worked out.
+    let pts = cloud.points();
+    let (mut wrong, mut next) = (false, 0usize);
+    for &i in &sel.indices {
+        let i = i as usize;
+        wrong |= !pts.get(i).is_some_and(|p| p.z > 0.0) | (i < next);
+        next = i + 1;
     }
-    if sel.indices.windows(2).any(|w| w[0] >= w[1]) {
+    if wrong {
+        if let Some(&bad) = sel.indices.iter().find(|&&i| !cloud.is_valid(i as usize)) {
+            return Err(GeometryError::BadLength {
+                what: "selection (an index is out of range or has no depth)",
+                got: bad as usize,
+                expected: n_max,
+            });
+        }
         return Err(GeometryError::BadParameter {
             name: "selection indices",
             value: f64::NAN,
@@ -1874,6 +1892,45 @@ mod tests {
             min_points: 3,
         };
         assert!(dbscan_brute_force(&pts, &bad).is_err());
+    }
+
+    #[test]
+    fn bad_selections_are_refused_with_the_reason() {
+        let cloud = random_cloud(7, 40, 30);
+        let valid = cloud.select_valid();
+        let params = DbscanParams::SEED;
+        assert!(dbscan_organized(&cloud, &valid, &params).is_ok());
+        let with = |indices: Vec<u32>| Selection {
+            indices,
+            mask_pixels: 0,
+        };
+        // Out of range, and a pixel without depth.
+        let far = with(vec![valid.indices[0], 40 * 30]);
+        assert!(matches!(
+            dbscan_organized(&cloud, &far, &params),
+            Err(GeometryError::BadLength { got: 1200, .. })
+        ));
+        let hole = (0..40 * 30u32)
+            .find(|&i| !cloud.is_valid(i as usize))
+            .expect("the scene has holes");
+        let holed = with(vec![hole]);
+        assert!(matches!(
+            dbscan_organized(&cloud, &holed, &params),
+            Err(GeometryError::BadLength { .. })
+        ));
+        // Repeated, and out of order.
+        for indices in [
+            vec![valid.indices[0], valid.indices[0]],
+            vec![valid.indices[1], valid.indices[0]],
+        ] {
+            assert!(matches!(
+                dbscan_organized(&cloud, &with(indices), &params),
+                Err(GeometryError::BadParameter {
+                    name: "selection indices",
+                    ..
+                })
+            ));
+        }
     }
 
     #[test]

@@ -5,8 +5,8 @@
 //!
 //! Each chunk writes only its own 8 pixels, and what the portable sweeps add to a partner these
 //! gather from the partner's side, once pass 1 has set every hit word:
-//! - [`count_band`] sets the hit words (forward offsets);
-//! - [`count_backward`] counts each pixel's hits from the pixels behind it (the bit of offset `k`
+//! - [`count_band`] sets the hit words (forward offsets) and counts them;
+//! - [`count_backward`] adds each pixel's hits from the pixels behind it (the bit of offset `k`
 //!   in the word of the pixel `delta_k` before);
 //! - [`offer_band`] finds for each non-core pixel a core neighbour of its cluster (the nearest
 //!   when they are in several) among the pixels ahead (its own hit word) and behind (their
@@ -214,12 +214,20 @@ impl Nearest {
 }
 
 /// Pass 1 over rows `[first, end)`: the hit words of the band's pixels (`bits` holds the rows
-/// from `first` on). One word per pixel.
+/// from `first` on, one word per pixel) and their numbers of hits (`counts`, the same rows), which
+/// [`count_backward`] completes with the hits from behind.
 #[target_feature(enable = "avx2")]
-pub(super) fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usize), bits: &mut [u64]) {
+pub(super) fn count_band<E: PairEps>(
+    g: &Grid,
+    eps: E,
+    (first, end): (usize, usize),
+    bits: &mut [u64],
+    counts: &mut [u32],
+) {
     debug_assert!(g.words == 1 && g.offsets.len() <= 64);
     let base = first * g.stride;
     let bits_at = bits.as_mut_ptr();
+    let counts_at = counts.as_mut_ptr();
     // Offsets 0..32 set bits of the low halves of the words, the others of the high halves.
     let split = g.offsets.len().min(32);
     for r in first..end {
@@ -233,6 +241,8 @@ pub(super) fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usi
                     continue;
                 }
                 let mut acc = [_mm256_setzero_si256(); 2];
+                // Hits so far, lane by lane (a hit lane is all ones: minus one).
+                let mut hits = _mm256_setzero_si256();
                 for (half, range) in [(0, 0..split), (1, split..g.offsets.len())] {
                     for k in range {
                         let (du, dv) = g.offsets[k];
@@ -244,6 +254,7 @@ pub(super) fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usi
                         let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(d2, eps2_x8(eps, az, bz)));
                         let bit = _mm256_set1_epi32((1u32 << (k % 32)) as i32);
                         acc[half] = _mm256_or_si256(acc[half], _mm256_and_si256(hit, bit));
+                        hits = _mm256_sub_epi32(hits, hit);
                     }
                 }
                 let (w_lo, w_hi) = join_x8(acc[0], acc[1]);
@@ -251,13 +262,14 @@ pub(super) fn count_band<E: PairEps>(g: &Grid, eps: E, (first, end): (usize, usi
                 let p = bits_at.wrapping_add(a - base).cast::<__m256i>();
                 _mm256_storeu_si256(p, w_lo);
                 _mm256_storeu_si256(p.wrapping_add(1), w_hi);
+                _mm256_storeu_si256(counts_at.wrapping_add(a - base).cast(), hits);
             }
         }
     }
 }
 
-/// After every band's [`count_band`], over rows `[first, end)`: each pixel's hits from the pixels
-/// behind it (`counts` holds the rows from `first` on).
+/// After every band's [`count_band`], over rows `[first, end)`: adds each pixel's hits from the
+/// pixels behind it to its count (`counts` holds the rows from `first` on).
 #[target_feature(enable = "avx2")]
 pub(super) fn count_backward(g: &Grid, (first, end): (usize, usize), bits: &[u64], counts: &mut [u32]) {
     let base = first * g.stride;
@@ -283,7 +295,8 @@ pub(super) fn count_backward(g: &Grid, (first, end): (usize, usize), bits: &[u64
                 // Counts are far below 2^32: the low halves, in lane order.
                 let both = _mm256_or_si256(n_lo, _mm256_slli_epi64::<32>(n_hi));
                 let count = _mm256_permutevar8x32_epi32(both, _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7));
-                _mm256_storeu_si256(counts_at.wrapping_add(a - base).cast(), count);
+                let at = counts_at.wrapping_add(a - base).cast::<__m256i>();
+                _mm256_storeu_si256(at, _mm256_add_epi32(_mm256_loadu_si256(at), count));
             }
         }
     }
