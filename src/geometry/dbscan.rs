@@ -54,27 +54,31 @@
 //! The grid stores depths only (NaN where nothing is selected, so no test passes there): a point
 //! is `(z · ray_x[u], z · ray_y[v], z)`, exactly as [`OrganizedCloud::from_depth`] computes it.
 //! The distance test is the exact f32 expression of the definitions, so the sweeps vectorise
-//! without changing any result. They are compiled for the baseline and for AVX2 (offset-major:
-//! one offset swept along a row at a time), and written for AVX-512 (chunk-major, see the
-//! `avx512` module); the widest the CPU has is chosen at run time. No FMA, which would change the
-//! rounding.
+//! without changing any result. They are compiled for the baseline (offset-major: one offset
+//! swept along a row at a time), and written for AVX2 and AVX-512 (chunk-major, 8 or 16 pixels
+//! of a row against every offset, see the `avx2` and `avx512` modules); the widest the CPU has is
+//! chosen at run time. No FMA, which would change the rounding.
 //! 1. hits and counts: every tested pair sets the bit of its offset in the **hit word** of its
-//!    first pixel (64 bits per word, one or two words per pixel) and counts for its second one; a
-//!    point's neighbours are `1 +` that count `+` the bits of its own words, and it is core when
-//!    they reach μ;
-//! 2. runs: a row's consecutive core pixels whose offset-(1, 0) bit is set form a **run**; runs
-//!    are connected by definition, so the union-find works on runs (hundreds) rather than pixels;
-//! 3. clusters: from the hit words alone (no distance is computed again), every pair of core
-//!    neighbours unites their runs (skipped when the lane before joins the same two runs), and a
-//!    non-core point keeps its nearest core neighbour (smallest squared distance, then lowest
-//!    index), the only distances this pass computes.
+//!    first pixel (64 bits per word, one or two words per pixel) and is counted for both pixels; a
+//!    point's neighbours are `1 +` its count, and it is core when they reach μ;
+//! 2. runs and clusters: a row's consecutive core pixels whose offset-(1, 0) bit is set form a
+//!    **run** (connected by definition). Two runs are united when some pixel of one has a hit bit
+//!    whose partner lies in the other (one masked word test per pixel, as a stencil row's offsets
+//!    are consecutive bits), skipped when they are already in one set: the union-find works on
+//!    runs (hundreds to a few thousand), and no distance is computed again;
+//! 3. border points: a non-core point belongs to the cluster of its nearest core neighbour
+//!    (smallest squared distance, then lowest index). The portable and AVX-512 sweeps find that
+//!    neighbour by distance; the AVX2 sweep first compares the clusters of the core neighbours
+//!    (final after pass 2) and computes distances only for a point whose core neighbours lie in
+//!    several clusters, as the nearest one's cluster is the only one otherwise.
 //!
 //! The sweeps run on rayon's pool in bands of 16 rows (grids of 16 384 pixels or more): a band
-//! writes hit words of its own rows and counts and candidates of its own rows and of the `cv` rows
-//! below, so the even bands run together, then the odd ones; the union-find is lock-free (a link
-//! only ever goes from a root to a lower index, by compare-and-swap). Memory is a few arrays over
-//! the selection's bounding rectangle (about 30 bytes a pixel, kept per thread for the next call):
-//! no neighbour lists. The result depends neither on the thread count nor on the order of work.
+//! writes hit words of its own rows and counts and candidates of its own rows (and, in the
+//! portable sweeps, of the `cv` rows below), so the even bands run together, then the odd ones;
+//! the union-find is lock-free (a link only ever goes from a root to a lower index, by
+//! compare-and-swap). Memory is a few arrays over the selection's bounding rectangle (about 30
+//! bytes a pixel, kept per thread for the next call): no neighbour lists. The result depends
+//! neither on the thread count nor on the order of work.
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
@@ -973,12 +977,12 @@ fn offer_codes(x: &OfferInputs<'_>, (a, b): (usize, usize), (word, shift): (usiz
         let h = &x.bits[a..a + n];
         for i in 0..n {
             let hit = ((h[i] >> shift) & 1) as u8;
-            code[i] = (hit & !ka[i] & kb[i]) * OFFER_TO_A | (hit & ka[i] & !kb[i]) * OFFER_TO_B;
+            code[i] = ((hit & !ka[i] & kb[i]) * OFFER_TO_A) | ((hit & ka[i] & !kb[i]) * OFFER_TO_B);
         }
     } else {
         for i in 0..n {
             let hit = ((x.bits[(a + i) * words + word] >> shift) & 1) as u8;
-            code[i] = (hit & !ka[i] & kb[i]) * OFFER_TO_A | (hit & ka[i] & !kb[i]) * OFFER_TO_B;
+            code[i] = ((hit & !ka[i] & kb[i]) * OFFER_TO_A) | ((hit & ka[i] & !kb[i]) * OFFER_TO_B);
         }
     }
 }
@@ -1159,8 +1163,7 @@ fn link_runs(g: &Grid, bits: &[u64], runs: &[Run], row_runs: &[usize], sets: &Mi
                 while first < row_b.end && runs[first].hi as isize <= reach_lo {
                     first += 1;
                 }
-                for ib in first..row_b.end {
-                    let b_run = runs[ib];
+                for (ib, &b_run) in runs.iter().enumerate().take(row_b.end).skip(first) {
                     if b_run.lo as isize > reach_hi {
                         break;
                     }
