@@ -779,7 +779,10 @@ impl Grid {
         };
         (g.cu, g.cv) = (g.stencil.cu, g.stencil.cv);
         let mut row = 0;
-        for (&l, &b) in g.at.iter().zip(&buckets) {
+        // The buckets past `best` (and the unbounded points) are the wide points: none, usually.
+        let any_wide = in_bucket[best + 1..].iter().any(|&n| n > 0);
+        let points = if any_wide { g.at.len() } else { 0 };
+        for (&l, &b) in g.at[..points].iter().zip(&buckets) {
             if b != NO_BOUND && usize::from(b) <= best {
                 continue;
             }
