@@ -1206,6 +1206,8 @@ trait Kernels: Copy + Send + Sync {
     /// Whether the counts hold each pixel's forward hits too (else they are the bits of its
     /// hit words).
     const COUNTS_FORWARD: bool = false;
+    /// Whether [`Kernels::offer`] reads [`OfferInputs::near`] (else it is left empty).
+    const READS_NEAR: bool = false;
     /// Pass 3 (see [`offer_band`]).
     fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]);
 }
@@ -1266,6 +1268,7 @@ impl Kernels for Avx2 {
     const COUNTS_BACKWARD: bool = true;
     // Without POPCNT in the baseline target, counting in the sweep is cheaper than popcounts.
     const COUNTS_FORWARD: bool = true;
+    const READS_NEAR: bool = true;
     fn offer(self, x: &OfferInputs<'_>, rows: (usize, usize), cand: &mut [u64]) {
         // SAFETY: as above.
         unsafe { avx2::offer_band(x, rows, cand) }
@@ -1441,11 +1444,16 @@ fn run_grid<E: PairEps, K: Kernels>(
     }
     let runs: &[u32] = runs;
     // Pass 3: the nearest core neighbour of the others, for the pixels with a core pixel in their
-    // stencil box (`near`: the runs dilated by the box, one bit per pixel).
+    // stencil box (`near`: the runs dilated by the box, one bit per pixel, for the sweeps that
+    // read it).
     let core: &[u8] = core;
     let near_words = g.stride.div_ceil(64) + 1;
-    let near = refill(&mut scratch.near, g.h * near_words, 0);
-    for run in &run_list[..run_count as usize] {
+    let near = refill(
+        &mut scratch.near,
+        if K::READS_NEAR { g.h * near_words } else { 0 },
+        0,
+    );
+    for run in run_list[..run_count as usize].iter().filter(|_| K::READS_NEAR) {
         let (lo, hi, row) = (run.lo as usize, run.hi as usize, run.row as usize);
         let (from, to) = (lo.saturating_sub(g.cu), (hi + g.cu).min(g.stride));
         for row in row.saturating_sub(g.cv)..(row + g.cv + 1).min(g.h) {
