@@ -13,6 +13,11 @@
 //! points with the axes found, and the PCA box is returned instead if it is not larger. So the
 //! result always contains every point and is never larger than the PCA box.
 //!
+//! Each projection's hull is found by quickhull on the points left after dropping those clearly
+//! inside the hull of the vertices of earlier projections' hulls (of a sample, in the first
+//! round): those vertices are input points, so the hull is the same as on all the points, and
+//! from the second round on only a few percent of the points reach quickhull.
+//!
 //! # Axis convention
 //! Box axes are the columns of `rotation`, sorted by extent, longest first. Signs are fixed so
 //! that `axis0 · x̂ >= 0` and `axis1 · ŷ >= 0` (camera x right and y down when the points are in
@@ -84,43 +89,220 @@ fn cross(o: &Point2<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 {
     (a - o).perp(&(b - o))
 }
 
-/// Convex hull of 2D points by quickhull: counter-clockwise from the lowest of the leftmost
-/// points, no collinear vertices (a point exactly on an edge is not a vertex). Fewer than three
-/// points come back as given; identical points as one.
+/// Convex hull of 2D points: counter-clockwise from the lowest of the leftmost points, no
+/// collinear vertices (a point exactly on an edge is not a vertex). Fewer than three points come
+/// back as given; identical points as one.
+///
+/// From [`FILTER_FROM`] points on, the points clearly inside the hull of a sample are dropped
+/// first ([`outside_sample_hull`]); that sample hull's vertices are input points, so nothing
+/// dropped is a vertex or lies on an edge, and the hull is the same as without the filter.
 fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
+    if points.len() >= FILTER_FROM
+        && let Some(rest) = outside_sample_hull(points)
+    {
+        return quickhull(&rest);
+    }
+    quickhull(points)
+}
+
+/// Fewest points [`convex_hull`] and [`projected_hull`] filter: below it quickhull alone is as
+/// fast.
+const FILTER_FROM: usize = 512;
+/// Points in the sample of [`outside_sample_hull`], about.
+const SAMPLE: usize = 256;
+/// Columns of [`InnerBands`].
+const COLUMNS: usize = 64;
+
+/// A table that tells, in two compares, that a point is clearly inside a convex polygon (the
+/// hull of some of the input points, so clearly inside the hull of them all).
+///
+/// The polygon's x range is cut into [`COLUMNS`] columns, and each column keeps a band
+/// `lo < y < hi` that lies inside the polygon over the column and its two neighbours (the lower
+/// chain is convex and the upper one concave, so their bounds over a column are at its ends).
+/// A point is inside when it is in its column's band by a margin of 1e-9 of the polygon's size,
+/// far above the rounding of the table; the two columns at each end hold no band.
+struct InnerBands {
+    x0: f64,
+    scale: f64,
+    band: [(f64, f64); COLUMNS],
+}
+
+impl InnerBands {
+    /// The table of a hull from [`quickhull`] (counter-clockwise from the leftmost vertex), or
+    /// `None` when it has no area.
+    fn new(hull: &[Point2<f64>]) -> Option<Self> {
+        let m = hull.len();
+        if m < 3 {
+            return None;
+        }
+        // The lower chain runs to the rightmost vertex, the upper one back.
+        let right = (0..m).max_by(|&i, &j| hull[i].x.total_cmp(&hull[j].x))?;
+        let (x0, x1) = (hull[0].x, hull[right].x);
+        let size = hull.iter().fold(0.0f64, |s, p| s.max(p.x.abs()).max(p.y.abs()));
+        // Also refuses NaN.
+        if (x1 - x0).partial_cmp(&(1e-9 * size)) != Some(std::cmp::Ordering::Greater) {
+            return None;
+        }
+        let margin = 1e-9 * size;
+        let width = (x1 - x0) / COLUMNS as f64;
+        let upper: Vec<Point2<f64>> = hull[right..].iter().chain(&hull[..1]).rev().copied().collect();
+        // A chain's y at the inner column edges x0 + k * width, k = 1..COLUMNS - 1 (x increasing).
+        let at_edges = |chain: &[Point2<f64>]| {
+            let mut ys = [0.0; COLUMNS + 1];
+            let mut e = 0;
+            for (k, y) in ys.iter_mut().enumerate().take(COLUMNS).skip(1) {
+                let x = x0 + k as f64 * width;
+                while e + 2 < chain.len() && chain[e + 1].x < x {
+                    e += 1;
+                }
+                let (a, b) = (chain[e], chain[e + 1]);
+                *y = if b.x > a.x {
+                    a.y + (x - a.x) / (b.x - a.x) * (b.y - a.y)
+                } else {
+                    a.y.max(b.y)
+                };
+            }
+            ys
+        };
+        let (lo_edge, hi_edge) = (at_edges(&hull[..=right]), at_edges(&upper));
+        // Column c spans edges c..=c+1; its band holds over columns c-1..=c+1 (edges c-1..=c+2),
+        // which covers a point put in a neighbouring column by the rounding of its index.
+        let mut band = [(f64::INFINITY, f64::NEG_INFINITY); COLUMNS];
+        for (c, b) in band.iter_mut().enumerate().take(COLUMNS - 2).skip(2) {
+            let lo = lo_edge[c - 1..=c + 2]
+                .iter()
+                .fold(f64::NEG_INFINITY, |a, &y| a.max(y));
+            let hi = hi_edge[c - 1..=c + 2]
+                .iter()
+                .fold(f64::INFINITY, |a, &y| a.min(y));
+            *b = (lo + margin, hi - margin);
+        }
+        Some(Self {
+            x0,
+            scale: 1.0 / width,
+            band,
+        })
+    }
+
+    /// True when `p` is clearly inside the polygon. Out-of-range and NaN columns land in an end
+    /// column, which holds no band.
+    fn inside(&self, p: &Point2<f64>) -> bool {
+        let c = (((p.x - self.x0) * self.scale) as isize).clamp(0, COLUMNS as isize - 1) as usize;
+        let (lo, hi) = self.band[c];
+        (lo < p.y) & (p.y < hi)
+    }
+}
+
+/// The points not clearly inside the hull of an evenly spaced sample of them ([`InnerBands`]),
+/// or `None` when that hull has no area.
+fn outside_sample_hull(points: &[Point2<f64>]) -> Option<Vec<Point2<f64>>> {
+    let sample: Vec<Point2<f64>> = points.iter().step_by(points.len() / SAMPLE).copied().collect();
+    let bands = InnerBands::new(&quickhull(&sample))?;
+    Some(points.iter().filter(|p| !bands.inside(p)).copied().collect())
+}
+
+/// The hull of the projections `(q · ua, q · ub)` of `points`, as [`convex_hull`] gives it.
+///
+/// From [`FILTER_FROM`] points on, the projections of `seeds` and `pool` (indices of points)
+/// are hulled first, and the points clearly inside that hull ([`InnerBands`]) are dropped as they
+/// are projected. The hull's vertices join `pool` (`in_pool` marks them): the vertices of one
+/// projection's hull are near the hull of the next, so later projections drop nearly every
+/// point. `work` is a buffer.
+fn projected_hull(
+    points: &[Vector3<f64>],
+    (ua, ub): (&Vector3<f64>, &Vector3<f64>),
+    seeds: &[u32],
+    pool: &mut Vec<u32>,
+    in_pool: &mut [bool],
+    work: &mut Vec<(Point2<f64>, u32)>,
+) -> Vec<Point2<f64>> {
+    let project = |q: &Vector3<f64>| Point2::new(q.dot(ua), q.dot(ub));
+    work.clear();
+    let mut filtered = false;
+    if points.len() >= FILTER_FROM {
+        work.extend(
+            seeds
+                .iter()
+                .chain(pool.iter())
+                .map(|&i| (project(&points[i as usize]), i)),
+        );
+        let inner: Vec<Point2<f64>> = quickhull(work).iter().map(|v| v.0).collect();
+        work.clear();
+        if let Some(bands) = InnerBands::new(&inner) {
+            for (i, q) in points.iter().enumerate() {
+                let p = project(q);
+                if !bands.inside(&p) {
+                    work.push((p, i as u32));
+                }
+            }
+            filtered = true;
+        }
+    }
+    if !filtered {
+        work.extend(points.iter().enumerate().map(|(i, q)| (project(q), i as u32)));
+    }
+    let hull = quickhull(work);
+    for &(_, i) in &hull {
+        if !std::mem::replace(&mut in_pool[i as usize], true) {
+            pool.push(i);
+        }
+    }
+    hull.iter().map(|v| v.0).collect()
+}
+
+/// A point for [`quickhull`]: a point of the plane, or one with its index.
+trait Planar: Copy {
+    fn xy(&self) -> Point2<f64>;
+}
+
+impl Planar for Point2<f64> {
+    fn xy(&self) -> Point2<f64> {
+        *self
+    }
+}
+
+impl Planar for (Point2<f64>, u32) {
+    fn xy(&self) -> Point2<f64> {
+        self.0
+    }
+}
+
+/// [`convex_hull`] by quickhull, on every point.
+fn quickhull<T: Planar>(points: &[T]) -> Vec<T> {
     if points.len() < 3 {
         return points.to_vec();
     }
     let lex = |a: &Point2<f64>, b: &Point2<f64>| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y));
     let (mut first, mut last) = (points[0], points[0]);
     for p in points {
-        if lex(p, &first).is_lt() {
+        if lex(&p.xy(), &first.xy()).is_lt() {
             first = *p;
         }
-        if lex(p, &last).is_gt() {
+        if lex(&p.xy(), &last.xy()).is_gt() {
             last = *p;
         }
     }
-    if first == last {
+    let (f, l) = (first.xy(), last.xy());
+    if f == l {
         return vec![first];
     }
     // The points below the line first -> last (the lower chain, visited first), then those
     // above it; the ones on it are not vertices.
-    let mut work: Vec<Point2<f64>> = Vec::with_capacity(points.len());
-    work.extend(points.iter().filter(|p| cross(&first, &last, p) < 0.0));
+    let mut work: Vec<T> = Vec::with_capacity(points.len());
+    work.extend(points.iter().filter(|p| cross(&f, &l, &p.xy()) < 0.0));
     let below = work.len();
-    work.extend(points.iter().filter(|p| cross(&last, &first, p) < 0.0));
+    work.extend(points.iter().filter(|p| cross(&l, &f, &p.xy()) < 0.0));
     let mut hull = vec![first];
     // Pending work, last first: a chain from `a` to `b` over `work[range]` (the points strictly
     // right of a -> b), or a vertex to emit.
-    enum Task {
+    enum Task<T> {
         Chain(Point2<f64>, Point2<f64>, usize, usize),
-        Vertex(Point2<f64>),
+        Vertex(T),
     }
     let mut tasks = vec![
-        Task::Chain(last, first, below, work.len()),
+        Task::Chain(l, f, below, work.len()),
         Task::Vertex(last),
-        Task::Chain(first, last, 0, below),
+        Task::Chain(f, l, 0, below),
     ];
     while let Some(task) = tasks.pop() {
         let (a, b, start, end) = match task {
@@ -134,31 +316,32 @@ fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
         // The point furthest right of a -> b is a vertex (on a tie the lexicographically lowest,
         // an end of the tied run, so no collinear vertex).
         let mut far = work[start];
-        let mut far_cross = cross(&a, &b, &far);
+        let mut far_cross = cross(&a, &b, &far.xy());
         for p in &work[start + 1..end] {
-            let c = cross(&a, &b, p);
-            if c < far_cross || (c == far_cross && lex(p, &far).is_lt()) {
+            let c = cross(&a, &b, &p.xy());
+            if c < far_cross || (c == far_cross && lex(&p.xy(), &far.xy()).is_lt()) {
                 (far, far_cross) = (*p, c);
             }
         }
         // Three-way partition: right of a -> far, right of far -> b, inside the triangle (dropped).
+        let fxy = far.xy();
         let (mut lo, mut mid, mut hi) = (start, start, end);
         while mid < hi {
-            let p = work[mid];
-            if cross(&a, &far, &p) < 0.0 {
+            let p = work[mid].xy();
+            if cross(&a, &fxy, &p) < 0.0 {
                 work.swap(lo, mid);
                 lo += 1;
                 mid += 1;
-            } else if cross(&far, &b, &p) < 0.0 {
+            } else if cross(&fxy, &b, &p) < 0.0 {
                 mid += 1;
             } else {
                 hi -= 1;
                 work.swap(mid, hi);
             }
         }
-        tasks.push(Task::Chain(far, b, lo, mid));
+        tasks.push(Task::Chain(fxy, b, lo, mid));
         tasks.push(Task::Vertex(far));
-        tasks.push(Task::Chain(a, far, start, lo));
+        tasks.push(Task::Chain(a, fxy, start, lo));
     }
     hull
 }
@@ -193,7 +376,11 @@ const TIE: f64 = 1e-9;
 /// vertices after the hull). The first edge wins on a tie. `None` when the points have fewer
 /// than three hull vertices (fewer than three distinct points, or all on a line).
 fn min_rectangle(points: &[Point2<f64>]) -> Option<Rectangle> {
-    let hull = convex_hull(points);
+    hull_rectangle(&convex_hull(points))
+}
+
+/// [`min_rectangle`] of the points whose hull (from [`convex_hull`]) is `hull`.
+fn hull_rectangle(hull: &[Point2<f64>]) -> Option<Rectangle> {
     let m = hull.len();
     if m < 3 {
         return None;
@@ -273,11 +460,17 @@ impl Obb {
         let points: Vec<Vector3<f64>> = subset.iter().map(|p| p.coords.cast::<f64>()).collect();
         let mut axes = pca;
         let (_, mut ext) = fit_to_axes(points.iter().copied(), &axes);
-        let mut plane: Vec<Point2<f64>> = Vec::with_capacity(points.len());
+        // Hull candidates for the projections (see `projected_hull`): an even sample for the
+        // first round, then the vertices of every hull found.
+        let seeds: Vec<u32> = (0..points.len() as u32)
+            .step_by((points.len() / SAMPLE).max(1))
+            .collect();
+        let (mut pool, mut in_pool) = (Vec::new(), vec![false; points.len()]);
+        let mut work = Vec::with_capacity(points.len());
         // The axis the last round's winner kept, when the other two bound the only minimal
         // rectangle of the projection on their plane: keeping it again gives the same box.
         let mut kept: Option<usize> = None;
-        for _round in 0..MAX_ROUNDS {
+        for round in 0..MAX_ROUNDS {
             // Every other axis of this round's frame is kept in turn; the best candidate wins,
             // the lowest `keep` on a tie.
             let base = axes;
@@ -285,9 +478,9 @@ impl Obb {
             for keep in (0..3).filter(|&k| kept != Some(k)) {
                 let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
                 let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
-                plane.clear();
-                plane.extend(points.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))));
-                let Some(rect) = min_rectangle(&plane) else {
+                let seeds: &[u32] = if round == 0 { &seeds } else { &[] };
+                let hull = projected_hull(&points, (&ua, &ub), seeds, &mut pool, &mut in_pool, &mut work);
+                let Some(rect) = hull_rectangle(&hull) else {
                     continue;
                 };
                 let d = rect.direction;
@@ -724,6 +917,60 @@ mod tests {
                 assert!(fast.len() < 3, "set {k}");
             } else {
                 assert_eq!(fast, slow, "set {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn projected_hulls_with_a_growing_pool_match_the_unfiltered_monotone_chain() {
+        // Seeded clouds of the shapes min_volume meets (box surfaces, solid blobs, thin noisy
+        // shells, a plane), projected on a sequence of random planes as the rounds do: the hull
+        // from the pooled filter is the hull of all projections, vertex for vertex.
+        let mut rng = SplitMix64::new(33, 0);
+        for trial in 0..24 {
+            let n = [600, 2000, 5000][trial % 3];
+            let pts: Vec<Vector3<f64>> = match trial % 4 {
+                0 => box_points(&mut rng, Vector3::new(0.2, 0.1, 0.03), n).0,
+                1 => (0..n)
+                    .map(|_| Point3::new(unit(&mut rng), unit(&mut rng), unit(&mut rng)) * 0.1)
+                    .collect(),
+                2 => (0..n)
+                    .map(|_| {
+                        let t = unit(&mut rng) * std::f32::consts::PI;
+                        let r = 0.033 + 0.001 * unit(&mut rng);
+                        Point3::new(r * t.cos(), r * t.sin() + 0.5, 0.1 * unit(&mut rng))
+                    })
+                    .collect(),
+                _ => (0..n)
+                    .map(|_| Point3::new(unit(&mut rng) * 0.1, unit(&mut rng) * 0.05, 0.6))
+                    .collect(),
+            }
+            .iter()
+            .map(|p| p.coords.cast::<f64>())
+            .collect();
+            let seeds: Vec<u32> = (0..pts.len() as u32).step_by(pts.len() / SAMPLE).collect();
+            let (mut pool, mut in_pool, mut work) = (Vec::new(), vec![false; pts.len()], Vec::new());
+            for plane in 0..9 {
+                let frame = random_rotation(&mut rng).matrix().cast::<f64>();
+                let (ua, ub) = (frame.column(0).into_owned(), frame.column(1).into_owned());
+                let seeds: &[u32] = if plane < 3 { &seeds } else { &[] };
+                let fast = projected_hull(&pts, (&ua, &ub), seeds, &mut pool, &mut in_pool, &mut work);
+                let all: Vec<Point2<f64>> = pts.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))).collect();
+                let slow = hull_brute_force(&all);
+                if slow.len() < 3 {
+                    assert!(fast.len() < 3, "trial {trial} plane {plane}");
+                } else {
+                    assert_eq!(fast, slow, "trial {trial} plane {plane}");
+                }
+                // The filter ran and dropped points, on the solid shapes at least (a shell seen
+                // edge-on is a thin arc: all of it lies near its hull).
+                if trial % 4 < 2 {
+                    assert!(
+                        work.len() < pts.len() / 2,
+                        "trial {trial} plane {plane}: {}",
+                        work.len()
+                    );
+                }
             }
         }
     }
