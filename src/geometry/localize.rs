@@ -7,6 +7,8 @@
 //! labels; no neighbour lists.
 
 use pickcell_camera::{DepthImage, Intrinsics};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
 use rayon::prelude::*;
 
 use super::dbscan::{DbscanParams, dbscan_organized};
@@ -97,22 +99,33 @@ pub fn localize_instance(
 
 /// Localizes every mask on `cloud`, in parallel; one result per mask, in mask order. A mask that
 /// does not fit the cloud gives an error in its slot and does not stop the others.
+///
+/// The masks are dealt largest first (by rectangle: the work follows it) to one worker per pool
+/// thread, each taking the next mask when it is done with one: the longest-first list schedule,
+/// which keeps the threads busy to within one small mask. Rayon's halving split would hand the
+/// two largest masks of a frame to the same thread.
 pub fn localize_instances(
     cloud: &OrganizedCloud,
     masks: &[&Mask],
     params: &LocalizeParams,
 ) -> Vec<Result<InstanceLocalization, GeometryError>> {
-    // Largest masks first (by rectangle: the work follows it), so that the small ones fill in
-    // around them on the pool's threads.
     let mut order: Vec<usize> = (0..masks.len()).collect();
     order.sort_by_key(|&k| std::cmp::Reverse(masks[k].roi.w as usize * masks[k].roi.h as usize));
+    let next = AtomicUsize::new(0);
+    let workers = rayon::current_num_threads().clamp(1, masks.len().max(1));
+    let done: Vec<Vec<(usize, Result<InstanceLocalization, GeometryError>)>> = (0..workers)
+        .into_par_iter()
+        .map(|_| {
+            let mut mine = Vec::new();
+            while let Some(&k) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                mine.push((k, localize_instance(cloud, masks[k], params)));
+            }
+            mine
+        })
+        .collect();
     let mut out: Vec<Option<Result<InstanceLocalization, GeometryError>>> =
         (0..masks.len()).map(|_| None).collect();
-    let done: Vec<_> = order
-        .par_iter()
-        .map(|&k| (k, localize_instance(cloud, masks[k], params)))
-        .collect();
-    for (k, r) in done {
+    for (k, r) in done.into_iter().flatten() {
         out[k] = Some(r);
     }
     out.into_iter().flatten().collect()
