@@ -286,12 +286,11 @@ fn quickhull<T: Planar>(points: &[T]) -> Vec<T> {
     if f == l {
         return vec![first];
     }
-    // The points below the line first -> last (the lower chain, visited first), then those
-    // above it; the ones on it are not vertices.
-    let mut work: Vec<T> = Vec::with_capacity(points.len());
-    work.extend(points.iter().filter(|p| cross(&f, &l, &p.xy()) < 0.0));
-    let below = work.len();
-    work.extend(points.iter().filter(|p| cross(&l, &f, &p.xy()) < 0.0));
+    // The points below the line first -> last (the lower chain, visited first) from the front
+    // of `work`, those above it from the back; the ones on it are not vertices.
+    let n = points.len();
+    let mut work: Vec<T> = vec![first; n];
+    let (below, above) = split_right(points, &mut work, (f, l), (l, f));
     let mut hull = vec![first];
     // Pending work, last first: a chain from `a` to `b` over `work[range]` (the points strictly
     // right of a -> b), or a vertex to emit.
@@ -300,10 +299,11 @@ fn quickhull<T: Planar>(points: &[T]) -> Vec<T> {
         Vertex(T),
     }
     let mut tasks = vec![
-        Task::Chain(l, f, below, work.len()),
+        Task::Chain(l, f, n - above, n),
         Task::Vertex(last),
         Task::Chain(f, l, 0, below),
     ];
+    let mut scratch: Vec<T> = vec![first; n];
     while let Some(task) = tasks.pop() {
         let (a, b, start, end) = match task {
             Task::Vertex(v) => {
@@ -323,27 +323,44 @@ fn quickhull<T: Planar>(points: &[T]) -> Vec<T> {
                 (far, far_cross) = (*p, c);
             }
         }
-        // Three-way partition: right of a -> far, right of far -> b, inside the triangle (dropped).
+        // Right of a -> far, right of far -> b; the points inside the triangle are dropped.
         let fxy = far.xy();
-        let (mut lo, mut mid, mut hi) = (start, start, end);
-        while mid < hi {
-            let p = work[mid].xy();
-            if cross(&a, &fxy, &p) < 0.0 {
-                work.swap(lo, mid);
-                lo += 1;
-                mid += 1;
-            } else if cross(&fxy, &b, &p) < 0.0 {
-                mid += 1;
-            } else {
-                hi -= 1;
-                work.swap(mid, hi);
-            }
-        }
-        tasks.push(Task::Chain(fxy, b, lo, mid));
+        let len = end - start;
+        let (left, right) = split_right(&work[start..end], &mut scratch[..len], (a, fxy), (fxy, b));
+        work[start..start + left].copy_from_slice(&scratch[..left]);
+        work[start + left..start + left + right].copy_from_slice(&scratch[len - right..len]);
+        tasks.push(Task::Chain(fxy, b, start + left, start + left + right));
         tasks.push(Task::Vertex(far));
-        tasks.push(Task::Chain(a, fxy, start, lo));
+        tasks.push(Task::Chain(a, fxy, start, start + left));
     }
     hull
+}
+
+/// Splits `points` into those strictly right of the line `first` (from `out`'s front) and those
+/// strictly right of `second` but not of `first` (from `out`'s back); the counts of both. With no
+/// branch on the side (which no predictor learns): every point is written at both ends, and an
+/// end only moves on when the point is its.
+fn split_right<T: Planar>(
+    points: &[T],
+    out: &mut [T],
+    (a0, b0): (Point2<f64>, Point2<f64>),
+    (a1, b1): (Point2<f64>, Point2<f64>),
+) -> (usize, usize) {
+    let n = out.len();
+    debug_assert_eq!(points.len(), n);
+    let (mut front, mut back) = (0, 0);
+    for p in points {
+        let q = p.xy();
+        let is_first = cross(&a0, &b0, &q) < 0.0;
+        let is_second = !is_first & (cross(&a1, &b1, &q) < 0.0);
+        // `front + back` is below the points written so far, so both slots are free (or the
+        // same one).
+        out[front] = *p;
+        out[n - 1 - back] = *p;
+        front += usize::from(is_first);
+        back += usize::from(is_second);
+    }
+    (front, back)
 }
 
 /// Minimum-area rectangle of 2D points: (unit direction of its first side, area). See
