@@ -201,36 +201,29 @@ fn outside_sample_hull(points: &[Point2<f64>]) -> Option<Vec<Point2<f64>>> {
     Some(points.iter().filter(|p| !bands.inside(p)).copied().collect())
 }
 
-/// The hull of the projections `(q · ua, q · ub)` of `points`, as [`convex_hull`] gives it.
+/// The hull of the plane points `(xs[i], ys[i])`, as [`convex_hull`] gives it.
 ///
-/// From [`FILTER_FROM`] points on, the projections of `seeds` and `pool` (indices of points)
-/// are hulled first, and the points clearly inside that hull ([`InnerBands`]) are dropped as they
-/// are projected. The hull's vertices join `pool` (`in_pool` marks them): the vertices of one
-/// projection's hull are near the hull of the next, so later projections drop nearly every
-/// point. `work` is a buffer.
+/// From [`FILTER_FROM`] points on, the points of `seeds` and `pool` (indices) are hulled first,
+/// and the points clearly inside that hull ([`InnerBands`]) are dropped. The hull's vertices join
+/// `pool` (`in_pool` marks them): the vertices of one projection's hull are near the hull of the
+/// next, so later projections drop nearly every point. `work` is a buffer.
 fn projected_hull(
-    points: &[Vector3<f64>],
-    (ua, ub): (&Vector3<f64>, &Vector3<f64>),
+    (xs, ys): (&[f64], &[f64]),
     seeds: &[u32],
     pool: &mut Vec<u32>,
     in_pool: &mut [bool],
     work: &mut Vec<(Point2<f64>, u32)>,
 ) -> Vec<Point2<f64>> {
-    let project = |q: &Vector3<f64>| Point2::new(q.dot(ua), q.dot(ub));
+    let at = |i: usize| (Point2::new(xs[i], ys[i]), i as u32);
     work.clear();
     let mut filtered = false;
-    if points.len() >= FILTER_FROM {
-        work.extend(
-            seeds
-                .iter()
-                .chain(pool.iter())
-                .map(|&i| (project(&points[i as usize]), i)),
-        );
+    if xs.len() >= FILTER_FROM {
+        work.extend(seeds.iter().chain(pool.iter()).map(|&i| at(i as usize)));
         let inner: Vec<Point2<f64>> = quickhull(work).iter().map(|v| v.0).collect();
         work.clear();
         if let Some(bands) = InnerBands::new(&inner) {
-            for (i, q) in points.iter().enumerate() {
-                let p = project(q);
+            for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
+                let p = Point2::new(x, y);
                 if !bands.inside(&p) {
                     work.push((p, i as u32));
                 }
@@ -239,7 +232,7 @@ fn projected_hull(
         }
     }
     if !filtered {
-        work.extend(points.iter().enumerate().map(|(i, q)| (project(q), i as u32)));
+        work.extend((0..xs.len()).map(at));
     }
     let hull = quickhull(work);
     for &(_, i) in &hull {
@@ -248,6 +241,15 @@ fn projected_hull(
         }
     }
     hull.iter().map(|v| v.0).collect()
+}
+
+/// The coordinates `q · axes.column(j)` of `points`, axis by axis, into `coords` (reused).
+fn coordinates(points: &[Vector3<f64>], axes: &Matrix3<f64>, coords: &mut [Vec<f64>; 3]) {
+    for (j, c) in coords.iter_mut().enumerate() {
+        let axis = axes.column(j).into_owned();
+        c.clear();
+        c.extend(points.iter().map(|q| q.dot(&axis)));
+    }
 }
 
 /// A point for [`quickhull`]: a point of the plane, or one with its index.
@@ -484,6 +486,9 @@ impl Obb {
             .collect();
         let (mut pool, mut in_pool) = (Vec::new(), vec![false; points.len()]);
         let mut work = Vec::with_capacity(points.len());
+        // The points' coordinates along each axis of the round's frame: the planes of its
+        // candidates are pairs of them.
+        let mut coords: [Vec<f64>; 3] = Default::default();
         // The axis the last round's winner kept, when the other two bound the only minimal
         // rectangle of the projection on their plane: keeping it again gives the same box.
         let mut kept: Option<usize> = None;
@@ -492,11 +497,18 @@ impl Obb {
             // the lowest `keep` on a tie.
             let base = axes;
             let mut best: Option<(Matrix3<f64>, Vector3<f64>, Option<usize>)> = None;
+            coordinates(&points, &base, &mut coords);
             for keep in (0..3).filter(|&k| kept != Some(k)) {
                 let (a, b) = ((keep + 1) % 3, (keep + 2) % 3);
                 let (ua, ub) = (base.column(a).into_owned(), base.column(b).into_owned());
                 let seeds: &[u32] = if round == 0 { &seeds } else { &[] };
-                let hull = projected_hull(&points, (&ua, &ub), seeds, &mut pool, &mut in_pool, &mut work);
+                let hull = projected_hull(
+                    (&coords[a], &coords[b]),
+                    seeds,
+                    &mut pool,
+                    &mut in_pool,
+                    &mut work,
+                );
                 let Some(rect) = hull_rectangle(&hull) else {
                     continue;
                 };
@@ -971,7 +983,9 @@ mod tests {
                 let frame = random_rotation(&mut rng).matrix().cast::<f64>();
                 let (ua, ub) = (frame.column(0).into_owned(), frame.column(1).into_owned());
                 let seeds: &[u32] = if plane < 3 { &seeds } else { &[] };
-                let fast = projected_hull(&pts, (&ua, &ub), seeds, &mut pool, &mut in_pool, &mut work);
+                let xs: Vec<f64> = pts.iter().map(|q| q.dot(&ua)).collect();
+                let ys: Vec<f64> = pts.iter().map(|q| q.dot(&ub)).collect();
+                let fast = projected_hull((&xs, &ys), seeds, &mut pool, &mut in_pool, &mut work);
                 let all: Vec<Point2<f64>> = pts.iter().map(|q| Point2::new(q.dot(&ua), q.dot(&ub))).collect();
                 let slow = hull_brute_force(&all);
                 if slow.len() < 3 {
