@@ -608,8 +608,10 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
     // Each point's coordinates (a, b, c) in the PCA frame once; the 13 directions' projections
     // are then sums: a, b, c, a ± b, a ± c, b ± c, a + b ± c, a - b ± c.
     const DIRS: usize = 13;
-    let (mut lo, mut lo_at) = ([f64::INFINITY; DIRS], [0usize; DIRS]);
-    let (mut hi, mut hi_at) = ([f64::NEG_INFINITY; DIRS], [0usize; DIRS]);
+    // Indices as f64 (exact below 2^53) so that values and indices move together, lane by lane,
+    // with no branch: the compiler keeps the 26 extremes in vector registers.
+    let (mut lo, mut lo_at) = ([f64::INFINITY; DIRS], [0.0f64; DIRS]);
+    let (mut hi, mut hi_at) = ([f64::NEG_INFINITY; DIRS], [0.0f64; DIRS]);
     let at = axes.transpose();
     for (n, p) in points.iter().enumerate() {
         let q = at * p.coords.cast::<f64>();
@@ -630,23 +632,18 @@ fn search_subset<'a>(points: &'a [Point3<f32>], axes: &Matrix3<f64>) -> Cow<'a, 
             a_b + c,
             a_b - c,
         ];
-        // Most points move no extreme: one branch on all 26 comparisons.
-        let mut moves = false;
+        let nf = n as f64;
+        // The first point wins a tie, as the comparisons are strict.
         for m in 0..DIRS {
-            moves |= (t[m] < lo[m]) | (t[m] > hi[m]);
-        }
-        if moves {
-            for m in 0..DIRS {
-                if t[m] < lo[m] {
-                    (lo[m], lo_at[m]) = (t[m], n);
-                }
-                if t[m] > hi[m] {
-                    (hi[m], hi_at[m]) = (t[m], n);
-                }
-            }
+            let below = t[m] < lo[m];
+            lo[m] = if below { t[m] } else { lo[m] };
+            lo_at[m] = if below { nf } else { lo_at[m] };
+            let above = t[m] > hi[m];
+            hi[m] = if above { t[m] } else { hi[m] };
+            hi_at[m] = if above { nf } else { hi_at[m] };
         }
     }
-    out.extend(lo_at.iter().chain(&hi_at).map(|&n| points[n]));
+    out.extend(lo_at.iter().chain(&hi_at).map(|&n| points[n as usize]));
     Cow::Owned(out)
 }
 
