@@ -244,6 +244,8 @@ pub(super) fn count_band<E: PairEps>(
                 // Hits so far, lane by lane (a hit lane is all ones: minus one).
                 let mut hits = _mm256_setzero_si256();
                 for (half, range) in [(0, 0..split), (1, split..g.offsets.len())] {
+                    // The bit of offset `k` in its half (`1 << (k % 32)`), doubled as `k` goes on.
+                    let mut bit = _mm256_set1_epi32(1);
                     for k in range {
                         let (du, dv) = g.offsets[k];
                         if r + dv >= g.h {
@@ -252,9 +254,9 @@ pub(super) fn count_band<E: PairEps>(
                         let (bx, by, bz) = coords_x8(g, r + dv, c.wrapping_add_signed(du));
                         let d2 = dist2_x8((ax, ay, az), (bx, by, bz));
                         let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(d2, eps2_x8(eps, az, bz)));
-                        let bit = _mm256_set1_epi32((1u32 << (k % 32)) as i32);
                         acc[half] = _mm256_or_si256(acc[half], _mm256_and_si256(hit, bit));
                         hits = _mm256_sub_epi32(hits, hit);
+                        bit = _mm256_add_epi32(bit, bit);
                     }
                 }
                 let (w_lo, w_hi) = join_x8(acc[0], acc[1]);
