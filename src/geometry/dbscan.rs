@@ -428,36 +428,6 @@ fn window_scale_parts(z: f32, reach_m: f64) -> (f64, bool) {
     (r / (z - r), z > r)
 }
 
-/// A direct-mapped cache of [`window_scale_parts`] by the depth's bits.
-struct ScaleCache {
-    keys: Vec<u32>,
-    values: Vec<(f64, bool)>,
-}
-
-impl ScaleCache {
-    const SLOTS: usize = 1024;
-
-    fn new() -> Self {
-        // NaN bits never come from a selected point (its depth is positive): an empty slot.
-        Self {
-            keys: vec![f32::NAN.to_bits(); Self::SLOTS],
-            values: vec![(0.0, false); Self::SLOTS],
-        }
-    }
-
-    /// The value for depth `z`, computed by `f` on a miss.
-    #[inline(always)]
-    fn get(&mut self, z: f32, f: impl Fn(f32) -> (f64, bool)) -> (f64, bool) {
-        let bits = z.to_bits();
-        let slot = ((bits ^ (bits >> 10)) as usize) & (Self::SLOTS - 1);
-        if self.keys[slot] != bits {
-            self.keys[slot] = bits;
-            self.values[slot] = f(z);
-        }
-        self.values[slot]
-    }
-}
-
 /// Window half-widths from the axis factors and [`window_scale`] `t`.
 #[inline(always)]
 fn radius_from_scale(fu: f64, fv: f64, t: f64) -> (u32, u32) {
@@ -637,7 +607,7 @@ impl Grid {
             zs,
             rx,
             ry,
-            at: Vec::with_capacity(sel.len()),
+            at: vec![0; sel.len()],
             row_at: vec![0; h + 1],
             spans: vec![(usize::MAX, 0); h],
             stencil: Stencil::default(),
@@ -649,7 +619,7 @@ impl Grid {
         let pts = cloud.points();
         // Per point only its bucket: the larger window half-size, capped at `CAP + 1`
         // (`NO_BOUND` without a bound). The exact windows are worked out for wide points only.
-        let mut buckets: Vec<u8> = Vec::with_capacity(sel.len());
+        let mut buckets: Vec<u8> = vec![0; sel.len()];
         let mut ellipse = [0.0f64; CAP + 2];
         let (mut max_pu, mut max_pv) = (0.0f64, 0.0f64);
         // `|p| / z` of the ellipse bound is at most this per row (largest column ray): an upper
@@ -657,10 +627,6 @@ impl Grid {
         let ray2 = |ray: f32| f64::from(ray) * f64::from(ray);
         let max_rx2 = ray2(g.rx[PAD]).max(ray2(g.rx[PAD + w - 1]));
         let row_norm: Vec<f64> = g.ry.iter().map(|&ry| (1.0 + max_rx2 + ray2(ry)).sqrt()).collect();
-        // Depths are quantised (1 mm for the D4xx at the default depth unit), so a mask holds a
-        // few hundred distinct ones: their window scales are remembered rather than divided out
-        // again for every point.
-        let mut scales = ScaleCache::new();
         // Points per bucket, and the bucket's largest ellipse bound: summed and kept for a run
         // of points of one bucket (the usual case) and folded in when the bucket changes, so
         // the loop carries no dependency through memory.
@@ -688,7 +654,9 @@ impl Grid {
             let row_start = (v * width + x0) as usize;
             let buffer_row = r * stride + PAD;
             let (rf, rn) = (row_factor[r], row_norm[r]);
-            for &i in &idx[from..to] {
+            // Written in place (sized above): no capacity test per point.
+            let outputs = g.at[from..to].iter_mut().zip(&mut buckets[from..to]);
+            for (&i, (at, bucket_of)) in idx[from..to].iter().zip(outputs) {
                 let c = i as usize - row_start;
                 let l = buffer_row + c;
                 let p = pts[i as usize];
@@ -698,10 +666,11 @@ impl Grid {
                         && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
                     "the grid's rays must deproject exactly like the cloud"
                 );
-                g.at.push(l as u32);
+                *at = l as u32;
                 // Branch-free (depths change from pixel to pixel in no pattern a branch
                 // predictor learns): `bucket` and `e` are only used where `bounded`.
-                let (t, bounded) = scales.get(p.z, |z| window_scale_parts(z, eps.reach(z)));
+                // One division a point: cheaper than a cache of scales by depth (measured).
+                let (t, bounded) = window_scale_parts(p.z, eps.reach(p.z));
                 // The floors of these are the window half-sizes (`radius_from_scale`). Plain
                 // comparisons (the values are finite and positive where used): `f64::max`
                 // spends instructions on NaN.
@@ -720,9 +689,9 @@ impl Grid {
                     run = (bucket, 0, 0.0);
                 }
                 run = (run.0, run.1 + 1, larger(run.2, e));
-                buckets.push(bucket as u8);
+                *bucket_of = bucket as u8;
             }
-            g.row_at[r + 1] = g.at.len();
+            g.row_at[r + 1] = to;
             let (lo, hi) = (idx[from] as usize - row_start, idx[to - 1] as usize - row_start);
             g.spans[r] = (PAD + lo, PAD + hi + 1);
         }
