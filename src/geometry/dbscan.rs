@@ -1288,6 +1288,15 @@ fn refill<T: Copy>(buf: &mut Vec<T>, n: usize, fill: T) -> &mut [T] {
     buf
 }
 
+/// `buf` with at least `n` elements, its old values kept (`fill` only for new ones): for a buffer
+/// whose every element is written before it is read.
+fn sized<T: Copy>(buf: &mut Vec<T>, n: usize, fill: T) -> &mut [T] {
+    if buf.len() < n {
+        buf.resize(n, fill);
+    }
+    &mut buf[..n]
+}
+
 /// The bucket of a point whose window has no bound (`z` not beyond the reach).
 const NO_BOUND: u8 = u8::MAX;
 
@@ -1351,7 +1360,7 @@ fn run_grid<E: PairEps, K: Kernels>(
     let mut run_count = 0u32;
     // Each run's row and columns, by run (at most one run per point; the last slot takes the
     // writes of non-core points), and the first run of each row.
-    let run_list = refill(&mut scratch.runs, g.at.len() + 1, Run { row: 0, lo: 0, hi: 0 });
+    let run_list = sized(&mut scratch.runs, g.at.len() + 1, Run { row: 0, lo: 0, hi: 0 });
     let spare = g.at.len();
     let mut row_runs = vec![0usize; g.h + 1];
     // Branch-free (about half the points of a real mask are core, in no pattern a branch
