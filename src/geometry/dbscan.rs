@@ -559,6 +559,8 @@ struct Grid {
     words: usize,
     /// Wide points: buffer index and window `[c0, c1, r0, r1]` in buffer columns and rows.
     wide: Vec<(usize, [usize; 4])>,
+    /// Whether every selected point has a depth (`z > 0`); nothing else may run when not.
+    depths_valid: bool,
 }
 
 impl Grid {
@@ -615,7 +617,10 @@ impl Grid {
             row_bit: false,
             words: 1,
             wide: Vec::new(),
+            depths_valid: true,
         };
+        // Checked here, where the points are read anyway (`dbscan_organized` checks the indices).
+        let mut bad_depth = false;
         let pts = cloud.points();
         // Per point only its bucket: the larger window half-size, capped at `CAP + 1`
         // (`NO_BOUND` without a bound). The exact windows are worked out for wide points only.
@@ -660,10 +665,12 @@ impl Grid {
                 let c = i as usize - row_start;
                 let l = buffer_row + c;
                 let p = pts[i as usize];
+                bad_depth |= !(p.z > 0.0);
                 g.zs[l] = p.z;
                 debug_assert!(
-                    (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
-                        && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
+                    !(p.z > 0.0)
+                        || (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
+                            && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
                     "the grid's rays must deproject exactly like the cloud"
                 );
                 *at = l as u32;
@@ -696,6 +703,7 @@ impl Grid {
             g.spans[r] = (PAD + lo, PAD + hi + 1);
         }
         fold(run, &mut in_bucket, &mut ellipse);
+        g.depths_valid = !bad_depth;
         // Floors of the largest products: the largest half-sizes (the cast saturates).
         (g.cu, g.cv) = (max_pu as usize, max_pv as usize);
         for r in 1..=h {
@@ -1580,7 +1588,7 @@ fn run_grid_dispatch<E: PairEps>(
     params: &DbscanParams,
     eps: E,
     paths: Paths,
-) -> Dbscan {
+) -> Option<Dbscan> {
     let mut scratch = SCRATCH.with(std::cell::Cell::take);
     let tier = paths.tier.unwrap_or_else(|| Tier::available()[0]);
     let max_offsets = match tier {
@@ -1596,6 +1604,11 @@ fn run_grid_dispatch<E: PairEps>(
         max_offsets,
         std::mem::take(&mut scratch.zs),
     );
+    if !g.depths_valid {
+        scratch.zs = g.zs;
+        SCRATCH.with(|cell| cell.set(scratch));
+        return None;
+    }
     let (mu, bands) = (params.min_points, paths.bands);
     let s = &mut scratch;
     let out = match tier {
@@ -1612,7 +1625,7 @@ fn run_grid_dispatch<E: PairEps>(
     };
     scratch.zs = g.zs;
     SCRATCH.with(|cell| cell.set(scratch));
-    out
+    Some(out)
 }
 
 /// DBSCAN on the points of `sel` (a selection of `cloud`), searching only the pixel window that
@@ -1642,27 +1655,30 @@ pub fn dbscan_organized(
     validate(params)?;
     let n = sel.len();
     let n_max = cloud.points().len();
-    // One branch-free pass finds whether anything is wrong; only then is the error worked out.
-    let pts = cloud.points();
+    // One branch-free pass over the indices finds whether one is out of range or out of order;
+    // the grid checks the depths as it reads them. Only then is the error worked out.
     let (mut wrong, mut next) = (false, 0usize);
     for &i in &sel.indices {
         let i = i as usize;
-        wrong |= !pts.get(i).is_some_and(|p| p.z > 0.0) | (i < next);
+        wrong |= (i >= n_max) | (i < next);
         next = i + 1;
     }
-    if wrong {
+    let refusal = || {
         if let Some(&bad) = sel.indices.iter().find(|&&i| !cloud.is_valid(i as usize)) {
-            return Err(GeometryError::BadLength {
+            return GeometryError::BadLength {
                 what: "selection (an index is out of range or has no depth)",
                 got: bad as usize,
                 expected: n_max,
-            });
+            };
         }
-        return Err(GeometryError::BadParameter {
+        GeometryError::BadParameter {
             name: "selection indices",
             value: f64::NAN,
             why: "must be strictly increasing",
-        });
+        }
+    };
+    if wrong {
+        return Err(refusal());
     }
     if n == 0 {
         return Ok(Dbscan {
@@ -1671,11 +1687,12 @@ pub fn dbscan_organized(
             cluster_sizes: Vec::new(),
         });
     }
-    Ok(organized(cloud, sel, params, Paths::default()))
+    organized(cloud, sel, params, Paths::default()).ok_or_else(refusal)
 }
 
-/// [`dbscan_organized`] after validation.
-fn organized(cloud: &OrganizedCloud, sel: &Selection, params: &DbscanParams, paths: Paths) -> Dbscan {
+/// [`dbscan_organized`] after the indices are checked (in range, increasing, at least one);
+/// `None` when a selected point has no depth.
+fn organized(cloud: &OrganizedCloud, sel: &Selection, params: &DbscanParams, paths: Paths) -> Option<Dbscan> {
     match params.eps {
         Eps::Fixed { eps_m } => run_grid_dispatch(cloud, sel, params, FixedEps2(eps_m * eps_m), paths),
         Eps::RangeAdaptive { min_m, slope } => {
@@ -1776,8 +1793,8 @@ mod tests {
                         bands,
                     };
                     assert_eq!(
-                        organized(&cloud, &sel, &params, paths),
-                        slow,
+                        organized(&cloud, &sel, &params, paths).as_ref(),
+                        Some(&slow),
                         "{tier:?}, bands {bands}, seed {seed}"
                     );
                 }
@@ -1905,11 +1922,16 @@ mod tests {
         let hole = (0..40 * 30u32)
             .find(|&i| !cloud.is_valid(i as usize))
             .expect("the scene has holes");
-        let holed = with(vec![hole]);
-        assert!(matches!(
-            dbscan_organized(&cloud, &holed, &params),
-            Err(GeometryError::BadLength { .. })
-        ));
+        // Alone, and among valid points in order (the grid finds it as it reads the depths).
+        let mut among: Vec<u32> = valid.indices.iter().copied().filter(|&i| i < hole).collect();
+        among.push(hole);
+        among.extend(valid.indices.iter().copied().filter(|&i| i > hole));
+        for holed in [with(vec![hole]), with(among)] {
+            assert!(matches!(
+                dbscan_organized(&cloud, &holed, &params),
+                Err(GeometryError::BadLength { got, .. }) if got == hole as usize
+            ));
+        }
         // Repeated, and out of order.
         for indices in [
             vec![valid.indices[0], valid.indices[0]],
