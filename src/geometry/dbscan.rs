@@ -665,10 +665,11 @@ impl Grid {
                 let c = i as usize - row_start;
                 let l = buffer_row + c;
                 let p = pts[i as usize];
-                bad_depth |= !(p.z > 0.0);
+                let has_depth = p.z > 0.0;
+                bad_depth |= !has_depth;
                 g.zs[l] = p.z;
                 debug_assert!(
-                    !(p.z > 0.0)
+                    !has_depth
                         || (p.z * g.rx[PAD + c]).to_bits() == p.x.to_bits()
                             && (p.z * g.ry[r]).to_bits() == p.y.to_bits(),
                     "the grid's rays must deproject exactly like the cloud"
