@@ -226,19 +226,32 @@ impl OrganizedCloud {
                 expected,
             });
         }
-        // Branch-free: every pixel's index is written at the end of the kept ones, and kept only
-        // when its bit is set and it has depth (masks are irregular: a branch would mispredict).
+        // Branch-free within a block of 8 pixels: every pixel's index is written at the end of
+        // the kept ones, and kept only when its bit is set and it has depth (a mask's edge is
+        // irregular: a branch per pixel would mispredict). Blocks with no bit set (about half a
+        // mask's rectangle, in long stretches) are skipped without reading their points.
         let mut indices = vec![0u32; expected];
         let (mut kept, mut mask_pixels) = (0, 0);
+        const BLOCK: usize = 8;
         for row in 0..r.h as usize {
             let bits = &mask.bits[row * r.w as usize..(row + 1) * r.w as usize];
             let base = (r.y as usize + row) * w as usize + r.x as usize;
             let points = &self.points[base..base + r.w as usize];
-            for (col, (&bit, p)) in bits.iter().zip(points).enumerate() {
-                indices[kept] = (base + col) as u32;
-                mask_pixels += usize::from(bit);
-                kept += usize::from(bit & (p.z > 0.0));
+            let mut take = |col: usize, bits: &[bool], points: &[Point3<f32>]| {
+                for (k, (&bit, p)) in bits.iter().zip(points).enumerate() {
+                    indices[kept] = (base + col + k) as u32;
+                    mask_pixels += usize::from(bit);
+                    kept += usize::from(bit & (p.z > 0.0));
+                }
+            };
+            let blocks = bits.chunks_exact(BLOCK).zip(points.chunks_exact(BLOCK));
+            for (b, (block, pts)) in blocks.enumerate() {
+                if block.iter().any(|&bit| bit) {
+                    take(b * BLOCK, block, pts);
+                }
             }
+            let tail = bits.len() - bits.len() % BLOCK;
+            take(tail, &bits[tail..], &points[tail..]);
         }
         indices.truncate(kept);
         Ok(Selection { indices, mask_pixels })
@@ -365,6 +378,53 @@ mod tests {
             OrganizedCloud::from_depth(&depth, &k),
             Err(GeometryError::BadParameter { .. })
         ));
+    }
+
+    #[test]
+    fn mask_selection_equals_the_per_pixel_formula_on_random_masks() {
+        // Masks of runs (set and clear stretches of random lengths, so blocks of 8 are empty,
+        // full and mixed) over rectangles of every width mod 8, on depth with random holes.
+        let mut rng = crate::geometry::plane::SplitMix64::new(17, 0);
+        let (w, h) = (70u32, 50u32);
+        let k = intrinsics(w, h);
+        for trial in 0..40 {
+            let data: Vec<u16> = (0..w * h)
+                .map(|_| if rng.next_u64() % 5 == 0 { 0 } else { 700 })
+                .collect();
+            let depth = DepthImage {
+                width: w,
+                height: h,
+                data,
+                scale_m: 0.001,
+            };
+            let cloud = OrganizedCloud::from_depth(&depth, &k).expect("valid test input");
+            let (x0, y0) = ((rng.next_u64() % 20) as u32, (rng.next_u64() % 20) as u32);
+            let (rw, rh) = (1 + (trial % 45) as u32, 1 + (rng.next_u64() % 30) as u32);
+            let mut full = vec![false; (w * h) as usize];
+            let mut on = rng.next_u64() % 2 == 0;
+            let mut left = 0;
+            for v in y0..y0 + rh {
+                for u in x0..x0 + rw {
+                    if left == 0 {
+                        on = !on;
+                        left = 1 + rng.next_u64() % 20;
+                    }
+                    left -= 1;
+                    full[(u + v * w) as usize] = on;
+                }
+            }
+            let mask = Mask::from_full(w, h, &full).expect("valid test input");
+            let sel = cloud.select_mask(&mask).expect("fits");
+            let truth: Vec<u32> = (0..w * h)
+                .filter(|&i| full[i as usize] && cloud.is_valid(i as usize))
+                .collect();
+            assert_eq!(sel.indices, truth, "trial {trial}");
+            assert_eq!(
+                sel.mask_pixels,
+                full.iter().filter(|&&b| b).count(),
+                "trial {trial}"
+            );
+        }
     }
 
     #[test]
