@@ -389,7 +389,7 @@ mod tests {
         let k = intrinsics(w, h);
         for trial in 0..40 {
             let data: Vec<u16> = (0..w * h)
-                .map(|_| if rng.next_u64() % 5 == 0 { 0 } else { 700 })
+                .map(|_| if rng.next_u64().is_multiple_of(5) { 0 } else { 700 })
                 .collect();
             let depth = DepthImage {
                 width: w,
@@ -401,7 +401,7 @@ mod tests {
             let (x0, y0) = ((rng.next_u64() % 20) as u32, (rng.next_u64() % 20) as u32);
             let (rw, rh) = (1 + (trial % 45) as u32, 1 + (rng.next_u64() % 30) as u32);
             let mut full = vec![false; (w * h) as usize];
-            let mut on = rng.next_u64() % 2 == 0;
+            let mut on = rng.next_u64().is_multiple_of(2);
             let mut left = 0;
             for v in y0..y0 + rh {
                 for u in x0..x0 + rw {
