@@ -68,14 +68,17 @@ fn fit_to_axes(
     points: impl IntoIterator<Item = Vector3<f64>>,
     axes: &Matrix3<f64>,
 ) -> (Vector3<f64>, Vector3<f64>) {
-    let mut lo = Vector3::repeat(f64::INFINITY);
-    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     let at = axes.transpose();
     for p in points {
         let q = at * p;
-        lo = lo.inf(&q);
-        hi = hi.sup(&q);
+        // Plain compares (the coordinates are finite): `f64::min` spends instructions on NaN.
+        for j in 0..3 {
+            lo[j] = if q[j] < lo[j] { q[j] } else { lo[j] };
+            hi[j] = if q[j] > hi[j] { q[j] } else { hi[j] };
+        }
     }
+    let (lo, hi) = (Vector3::from(lo), Vector3::from(hi));
     (axes * ((lo + hi) * 0.5), hi - lo)
 }
 
